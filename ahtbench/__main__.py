@@ -1,0 +1,5 @@
+import sys
+
+from ahtbench.cli import main
+
+sys.exit(main())

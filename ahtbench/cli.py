@@ -1,0 +1,49 @@
+"""The `ahtbench` command: parses arguments, hands each subcommand to its module, reports errors.
+
+Each subcommand lives in `ahtbench/commands/<name>.py` and defines `register(subparsers)`, which
+adds its parser and sets `run` to a function taking the parsed arguments and returning an exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from rich.console import Console
+
+from ahtbench import __version__
+from ahtbench.errors import UserError
+
+COMMAND_MODULES = (
+    "ahtbench.commands.play",
+    "ahtbench.commands.bench",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ahtbench",
+        description="Benchmark agents for ad hoc teamwork with human-like partners in Overcooked.",
+    )
+    parser.add_argument("--version", action="version", version=f"ahtbench {__version__}")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(subparsers)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.run(args) or 0)
+    except UserError as err:
+        Console(stderr=True).print(f"[bold red]error:[/] {err}", highlight=False, soft_wrap=True)
+        return 2
+    except KeyboardInterrupt:
+        Console(stderr=True).print("[yellow]interrupted[/]")
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,139 @@
+"""The 26-channel lossless observation, identical to JaxMARL 0.2.0's `Overcooked.get_obs`.
+
+An observation is (H, W, 26) uint8 per game and seat; the observing player's layers come first.
+
+Channels (all 0/1 unless stated):
+    0   position of the observing player
+    1   position of the other player
+    2-5 the observing player's facing (up, down, right, left): a 1 at its cell in one layer
+    6-9 the other player's facing, likewise
+    10  pots
+    11  empty counters (JaxMARL's "wall" layer: a counter carrying an item is not marked)
+    12  onion piles
+    13  tomato piles (always 0)
+    14  plate piles
+    15  serving spots
+    16  onions in a pot that has not started cooking (0-3)
+    17  tomatoes in pot (always 0)
+    18  onions in soup (3): cooking or ready pots, soups on counters, soups in hands
+    19  tomatoes in soup (always 0)
+    20  cooking time left (19..1) of cooking pots
+    21  soup ready: ready pots, soups on counters, soups in hands
+    22  plates on counters or in hands
+    23  onions on counters or in hands
+    24  tomatoes (always 0)
+    25  urgency: the whole layer is 1 once fewer than 40 steps are left
+
+Every cell is encoded independently of the others given its content, so the encoding is one
+table lookup per cell: the state's cell code, or for the two player cells a code for
+(which player, facing, held item), offset by the urgency flag.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from ahtbench.overcooked.engine import (
+    HORIZON,
+    N_CELL_CODES,
+    ONIONS_PER_SOUP,
+    POT_EMPTY,
+    POT_FULL,
+    POT_READY,
+    CellCode,
+    Item,
+    State,
+)
+
+N_CHANNELS = 26
+URGENCY_STEPS = 40
+
+# Codes for cells that hold a player: PLAYER + (other * 4 + facing) * 4 + held item.
+_PLAYER = N_CELL_CODES
+_N_CODES = N_CELL_CODES + 2 * 4 * len(Item)
+
+
+def _item_layers(row: np.ndarray, item: int) -> None:
+    if item == Item.ONION:
+        row[23] = 1
+    elif item == Item.PLATE:
+        row[22] = 1
+    elif item == Item.SOUP:
+        row[18] = ONIONS_PER_SOUP
+        row[21] = 1
+
+
+@functools.cache
+def _encoding_table() -> np.ndarray:
+    """(2 * n_codes, 26) uint8: the channels of a cell for each code, without and with urgency."""
+    table = np.zeros((2, _N_CODES, N_CHANNELS), np.uint8)
+    t = table[0]
+    t[CellCode.COUNTER, 11] = 1
+    for item in (Item.ONION, Item.PLATE, Item.SOUP):
+        _item_layers(t[CellCode.COUNTER + item], item)
+    t[CellCode.ONION_PILE, 12] = 1
+    t[CellCode.PLATE_PILE, 14] = 1
+    t[CellCode.SERVING, 15] = 1
+    for status in range(POT_EMPTY + 1):
+        row = t[CellCode.POT + status]
+        row[10] = 1
+        if status >= POT_FULL:
+            row[16] = POT_EMPTY - status
+        else:
+            row[18] = ONIONS_PER_SOUP
+            row[20] = status
+            row[21] = status == POT_READY
+    for other in (0, 1):
+        for facing in range(4):
+            for item in Item:
+                row = t[_PLAYER + (other * 4 + facing) * len(Item) + item]
+                row[other] = 1
+                row[2 + 4 * other + facing] = 1
+                _item_layers(row, item)
+    table[1] = table[0]
+    table[1, :, 25] = 1
+    table.setflags(write=False)
+    return table.reshape(2 * _N_CODES, N_CHANNELS)
+
+
+def observe(state: State, out: np.ndarray | None = None) -> np.ndarray:
+    """Observations of both seats.
+
+    Args:
+        state: B games.
+        out: optional (2, B, H, W, 26) uint8 buffer to write into. Reusing one buffer across steps
+            is markedly faster (a fresh megabyte-sized array page-faults on first write).
+
+    Returns:
+        (2, B, H, W, 26) uint8; index 0 is player 0's view, index 1 player 1's.
+    """
+    n, n_cells = state.cells.shape
+    layout = state.layout
+    shape = (2, n, layout.height, layout.width, N_CHANNELS)
+    if out is None:
+        out = np.empty(shape, np.uint8)
+    elif out.shape != shape or out.dtype != np.uint8:
+        raise ValueError(f"out must be a uint8 array of shape {shape}; got {out.dtype} {out.shape}")
+    table = _encoding_table()
+    urgent = (HORIZON - state.time) < URGENCY_STEPS
+    codes = state.cells.astype(np.int64)
+    player_code = _PLAYER + state.facing * len(Item) + state.held
+    if urgent.any():
+        codes[urgent] += _N_CODES
+        player_code[urgent] += _N_CODES
+    player_cells = state.pos + (np.arange(n) * n_cells)[:, None]
+    flat_out = out.reshape(2, n, n_cells, N_CHANNELS)
+    for seat in (0, 1):
+        seat_codes = codes.copy() if seat == 0 else codes
+        flat = seat_codes.reshape(-1)
+        flat[player_cells[:, seat]] = player_code[:, seat]
+        flat[player_cells[:, 1 - seat]] = player_code[:, 1 - seat] + 4 * len(Item)
+        np.take(table, seat_codes, axis=0, out=flat_out[seat])
+    return out
+
+
+def observation_shape(layout) -> tuple[int, int, int]:
+    """(H, W, 26): the shape of one seat's observation of one game."""
+    return (layout.height, layout.width, N_CHANNELS)
