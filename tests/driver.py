@@ -13,7 +13,9 @@ from ahtbench.overcooked.layouts import Tile
 from ahtbench.overcooked.paths import UNREACHABLE, action_towards, path_tables
 
 
-def greedy_actions(state: engine.State, rng: np.random.Generator, noise: float | np.ndarray) -> np.ndarray:
+def greedy_actions(
+    state: engine.State, rng: np.random.Generator, noise: float | np.ndarray
+) -> np.ndarray:
     """(B, 2) actions: fetch onions into non-full pots, plates to cooking pots, soups to serving."""
     layout = state.layout
     tables = path_tables(layout)
@@ -24,25 +26,22 @@ def greedy_actions(state: engine.State, rng: np.random.Generator, noise: float |
         pos, held = state.pos[:, player], state.held[:, player]
         cost = np.full((state.n_games, layout.n_cells), UNREACHABLE, np.int64)
 
-        def want(games_mask, cells, extra=None):
-            c = tables.steps[cells][:, pos].T  # (B, len(cells))
-            if extra is not None:
-                c = np.where(extra, c, UNREACHABLE)
-            c = np.where(games_mask[:, None], c, UNREACHABLE)
-            cost[:, cells] = np.minimum(cost[:, cells], c)
-
         cooking = (status <= POT_FULL).any(axis=1)
         empty = held == Item.NOTHING
-        want(empty & ~cooking, layout.cells_of(Tile.ONION_PILE))
-        want(empty & cooking, layout.cells_of(Tile.PLATE_PILE))
-        want(held == Item.ONION, pots, status > POT_FULL)
-        want(held == Item.PLATE, pots, status <= POT_FULL)
-        want(held == Item.SOUP, layout.cells_of(Tile.SERVING))
+        for games, cells, usable in (
+            (empty & ~cooking, layout.cells_of(Tile.ONION_PILE), True),
+            (empty & cooking, layout.cells_of(Tile.PLATE_PILE), True),
+            (held == Item.ONION, pots, status > POT_FULL),
+            (held == Item.PLATE, pots, status <= POT_FULL),
+            (held == Item.SOUP, layout.cells_of(Tile.SERVING), True),
+        ):
+            steps = tables.steps[cells][:, pos].T  # (B, len(cells))
+            steps = np.where(usable & games[:, None], steps, UNREACHABLE)
+            cost[:, cells] = np.minimum(cost[:, cells], steps)
         # Hands full and nowhere to go: put the item on a free counter.
         free = state.cells == CellCode.COUNTER
         stuck = cost.min(axis=1) >= UNREACHABLE
-        cost = np.where(stuck[:, None] & free & ~empty[:, None],
-                        tables.steps[:, pos].T, cost)
+        cost = np.where(stuck[:, None] & free & ~empty[:, None], tables.steps[:, pos].T, cost)
         target = cost.argmin(axis=1)
         act = action_towards(tables, pos, state.facing[:, player], target)
         act = np.where(cost.min(axis=1) >= UNREACHABLE, Action.STAY, act)

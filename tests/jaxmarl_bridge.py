@@ -31,7 +31,9 @@ def make_env(layout: Layout, random_reset: bool = False):
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
-        return Overcooked(layout=overcooked_layouts[JAX_NAMES[layout.name]], random_reset=random_reset)
+        return Overcooked(
+            layout=overcooked_layouts[JAX_NAMES[layout.name]], random_reset=random_reset
+        )
 
 
 def from_jax(layout: Layout, js) -> engine.State:
@@ -42,12 +44,15 @@ def from_jax(layout: Layout, js) -> engine.State:
     to_item = np.zeros(16, np.int64)
     for item, code in JAX_ITEM.items():
         to_item[code] = item
-    maze = np.asarray(js.maze_map)[:, PAD:PAD + h, PAD:PAD + w].reshape(len(inv), h * w, 3)
+    maze = np.asarray(js.maze_map)[:, PAD : PAD + h, PAD : PAD + w].reshape(len(inv), h * w, 3)
     obj, status = maze[..., 0], maze[..., 2]
     cells = np.tile(engine.rules(layout).initial_cells, (len(inv), 1))
     counter = layout.tiles == Tile.COUNTER
-    on_counter = np.select([obj == 3, obj == 5, obj == 9], [CellCode.COUNTER_ONION,
-                            CellCode.COUNTER_PLATE, CellCode.COUNTER_SOUP], CellCode.COUNTER)
+    on_counter = np.select(
+        [obj == 3, obj == 5, obj == 9],
+        [CellCode.COUNTER_ONION, CellCode.COUNTER_PLATE, CellCode.COUNTER_SOUP],
+        CellCode.COUNTER,
+    )
     cells[:, counter] = on_counter[:, counter]
     pots = layout.tiles == Tile.POT
     cells[:, pots] = CellCode.POT + status[:, pots]
@@ -69,12 +74,16 @@ def to_jax(state: engine.State, template):
     layout = state.layout
     w, h, n = layout.width, layout.height, state.n_games
     maze = np.array(template.maze_map)
-    inner = maze[:, PAD:PAD + h, PAD:PAD + w].reshape(n, h * w, 3)
+    inner = maze[:, PAD : PAD + h, PAD : PAD + w].reshape(n, h * w, 3)
     tiles = layout.tiles
     floor = tiles == Tile.FLOOR
     inner[:, floor] = (JAX_EMPTY, 0, 0)
-    counter_vec = {CellCode.COUNTER: (JAX_WALL, 5, 0), CellCode.COUNTER_ONION: (3, 4, 0),
-                   CellCode.COUNTER_PLATE: (5, 6, 0), CellCode.COUNTER_SOUP: (9, 6, 0)}
+    counter_vec = {
+        CellCode.COUNTER: (JAX_WALL, 5, 0),
+        CellCode.COUNTER_ONION: (3, 4, 0),
+        CellCode.COUNTER_PLATE: (5, 6, 0),
+        CellCode.COUNTER_SOUP: (9, 6, 0),
+    }
     for code, vec in counter_vec.items():
         inner[(state.cells == code) & (tiles == Tile.COUNTER)] = vec
     pots = tiles == Tile.POT
@@ -82,8 +91,9 @@ def to_jax(state: engine.State, template):
     games = np.arange(n)
     for player in (0, 1):
         inner[games, state.pos[:, player]] = np.stack(
-            [np.full(n, JAX_AGENT), np.full(n, 2 * player), state.facing[:, player]], axis=1)
-    maze[:, PAD:PAD + h, PAD:PAD + w] = inner.reshape(n, h, w, 3)
+            [np.full(n, JAX_AGENT), np.full(n, 2 * player), state.facing[:, player]], axis=1
+        )
+    maze[:, PAD : PAD + h, PAD : PAD + w] = inner.reshape(n, h, w, 3)
     xy = np.stack([state.pos % w, state.pos // w], axis=-1)
     to_code = np.array([JAX_ITEM[Item(i)] for i in range(len(Item))])
     dir_vec = np.array([(0, -1), (0, 1), (1, 0), (-1, 0)], np.int8)

@@ -31,17 +31,24 @@ def run_parity(layout: Layout, n_games: int, seed: int, random_reset: bool = Fal
         actions = greedy_actions(ours, rng, noise)
         keys = jax.random.split(jax.random.PRNGKey(seed * 100_003 + t), n_games)
         obs_j, state_j, rew_j, done_j, info_j = step_j(
-            keys, state_j, {"agent_0": actions[:, 0], "agent_1": actions[:, 1]})
+            keys, state_j, {"agent_0": actions[:, 0], "agent_1": actions[:, 1]}
+        )
         ours, reward, shaped, done = engine.step(ours, actions)
         where = f"{layout.name} step {t + 1}"
         np.testing.assert_array_equal(reward, np.asarray(rew_j["agent_0"]), err_msg=where)
-        np.testing.assert_array_equal(shaped[:, 0], np.asarray(info_j["shaped_reward"]["agent_0"]), err_msg=where)
-        np.testing.assert_array_equal(shaped[:, 1], np.asarray(info_j["shaped_reward"]["agent_1"]), err_msg=where)
+        np.testing.assert_array_equal(
+            shaped[:, 0], np.asarray(info_j["shaped_reward"]["agent_0"]), err_msg=where
+        )
+        np.testing.assert_array_equal(
+            shaped[:, 1], np.asarray(info_j["shaped_reward"]["agent_1"]), err_msg=where
+        )
         np.testing.assert_array_equal(done, np.asarray(done_j["__all__"]), err_msg=where)
         _assert_obs_equal(observe(ours), obs_j, where, t + 1)
         theirs = from_jax(layout, state_j)
         for field in ("pos", "facing", "held", "cells", "time"):
-            np.testing.assert_array_equal(getattr(ours, field), getattr(theirs, field), err_msg=f"{where} {field}")
+            np.testing.assert_array_equal(
+                getattr(ours, field), getattr(theirs, field), err_msg=f"{where} {field}"
+            )
         events["deliveries"] += int((reward > 0).sum())
         for value, name in ((3, "onion_or_plate"), (5, "soup_pickup")):
             events[name] += int((shaped == value).sum())
@@ -59,4 +66,5 @@ def _assert_obs_equal(ours: np.ndarray, obs_j: dict, where: str, t: int) -> None
             g, y, x, c = np.argwhere(ours[seat] != theirs)[0]
             raise AssertionError(
                 f"{where}: seat {seat} obs differs at game {g} y {y} x {x} channel {c}: "
-                f"ours {ours[seat][g, y, x, c]} jaxmarl {theirs[g, y, x, c]}")
+                f"ours {ours[seat][g, y, x, c]} jaxmarl {theirs[g, y, x, c]}"
+            )

@@ -13,7 +13,8 @@ JaxMARL's `step_agents` / `process_interact`:
   moves. Turning happens even when the step is blocked.
 * Interact acts on the cell the player faced before this step's turn (a player that interacts
   does not move or turn, so this is simply the faced cell).
-  - empty hands: take an item from a counter, an onion from an onion pile, a plate from a plate pile;
+  - empty hands: take an item from a counter, an onion from an onion pile, a plate from a
+    plate pile;
   - onion: drop it on an empty counter, or put it in a pot with fewer than 3 onions (shaped +3);
   - plate: drop it on an empty counter, or take the soup of a ready pot (shaped +5);
   - soup: drop it on an empty counter, or deliver it at a serving spot (reward +20).
@@ -135,8 +136,14 @@ class State:
     def __getitem__(self, games) -> State:
         """The sub-batch of games selected by an index, slice or mask (always 2-D arrays)."""
         games = np.arange(self.n_games)[games].reshape(-1)
-        return replace(self, pos=self.pos[games], facing=self.facing[games],
-                       held=self.held[games], cells=self.cells[games], time=self.time[games])
+        return replace(
+            self,
+            pos=self.pos[games],
+            facing=self.facing[games],
+            held=self.held[games],
+            cells=self.cells[games],
+            time=self.time[games],
+        )
 
     @property
     def nbytes(self) -> int:
@@ -166,7 +173,11 @@ def _interaction_tables():
         for code in range(N_CELL_CODES):
             k = held * N_CELL_CODES + code
             new_held[k], new_cell[k] = held, code
-            counter_item = code - CellCode.COUNTER if CellCode.COUNTER <= code <= CellCode.COUNTER_SOUP else None
+            counter_item = (
+                code - CellCode.COUNTER
+                if CellCode.COUNTER <= code <= CellCode.COUNTER_SOUP
+                else None
+            )
             status = code - CellCode.POT if code >= CellCode.POT else None
             if held == Item.NOTHING:
                 if counter_item:  # a non-empty counter
@@ -300,7 +311,8 @@ def step(state: State, actions) -> tuple[State, np.ndarray, np.ndarray, np.ndarr
         takes = _TAKES_PLATE[key]
         if takes.any():
             bonus[takes] += PLATE_PICKUP_REWARD * _plate_pickup_useful(
-                cells[games[takes]], held[games[takes]], r.pot_cells)
+                cells[games[takes]], held[games[takes]], r.pot_cells
+            )
         flat_cells[where] = _NEW_CELL[key]
         held[games, player] = _NEW_HELD[key]
         reward[games] += _REWARD[key]
@@ -328,5 +340,10 @@ def concat(states: list[State]) -> State:
     layout = states[0].layout
     if any(s.layout != layout for s in states):
         raise ValueError("can only concatenate states of the same layout")
-    return State(layout, *(np.concatenate([getattr(s, f) for s in states])
-                           for f in ("pos", "facing", "held", "cells", "time")))
+    return State(
+        layout,
+        *(
+            np.concatenate([getattr(s, f) for s in states])
+            for f in ("pos", "facing", "held", "cells", "time")
+        ),
+    )

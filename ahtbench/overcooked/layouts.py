@@ -11,6 +11,7 @@ from __future__ import annotations
 import ast
 import difflib
 import functools
+import textwrap
 from dataclasses import dataclass
 from enum import IntEnum
 from pathlib import Path
@@ -42,8 +43,14 @@ SYMBOL_TO_TILE = {
     "P": Tile.POT,
     "S": Tile.SERVING,
 }
-TILE_TO_SYMBOL = {Tile.FLOOR: " ", Tile.COUNTER: "X", Tile.ONION_PILE: "O",
-                  Tile.PLATE_PILE: "D", Tile.POT: "P", Tile.SERVING: "S"}
+TILE_TO_SYMBOL = {
+    Tile.FLOOR: " ",
+    Tile.COUNTER: "X",
+    Tile.ONION_PILE: "O",
+    Tile.PLATE_PILE: "D",
+    Tile.POT: "P",
+    Tile.SERVING: "S",
+}
 
 # Symbols that people bring from other Overcooked ports, with the fix to suggest.
 _FOREIGN_SYMBOLS = {
@@ -114,13 +121,14 @@ class Layout:
 def parse_grid(text: str, name: str = "custom") -> Layout:
     """Parse overcooked_ai-style grid text into a `Layout`.
 
-    Blank lines before and after the grid are ignored and every row is stripped of surrounding
-    whitespace (as overcooked_ai does), so indented grids in Python strings work.
+    Blank lines before and after the grid are ignored and common indentation is removed, so
+    indented grids in Python strings work; spaces inside a row are floor.
 
     Raises:
         LayoutError: the grid is malformed; the message names the row and column.
     """
-    lines = [line.strip() for line in text.replace("\r", "").split("\n")]
+    lines = textwrap.dedent(text.replace("\r", "")).split("\n")
+    lines = [line if line.strip() else "" for line in lines]
     while lines and not lines[0]:
         lines.pop(0)
     while lines and not lines[-1]:
@@ -144,17 +152,25 @@ def _check(rows: tuple[str, ...], name: str) -> None:
         for c, symbol in enumerate(row):
             if symbol not in SYMBOL_TO_TILE:
                 hint = _FOREIGN_SYMBOLS.get(symbol, "use X O P D S 1 2 or space")
-                raise LayoutError(f"{where}: unknown symbol {symbol!r} at row {r}, column {c} ({hint})")
-    found = {s: [(r, c) for r, row in enumerate(rows) for c, x in enumerate(row) if x == s]
-             for s in "12OPDS"}
+                raise LayoutError(
+                    f"{where}: unknown symbol {symbol!r} at row {r}, column {c} ({hint})"
+                )
+    found = {
+        s: [(r, c) for r, row in enumerate(rows) for c, x in enumerate(row) if x == s]
+        for s in "12OPDS"
+    }
     for start in "12":
         if not found[start]:
             raise LayoutError(f"{where}: no start cell {start!r} for player {int(start) - 1}")
         if len(found[start]) > 1:
             cells = ", ".join(f"row {r}, column {c}" for r, c in found[start])
             raise LayoutError(f"{where}: start cell {start!r} appears more than once ({cells})")
-    for symbol, what in (("P", "pot"), ("S", "serving spot"), ("O", "onion pile"),
-                         ("D", "dish pile")):
+    for symbol, what in (
+        ("P", "pot"),
+        ("S", "serving spot"),
+        ("O", "onion pile"),
+        ("D", "dish pile"),
+    ):
         if not found[symbol]:
             raise LayoutError(f"{where}: no {what} {symbol!r}; a kitchen needs at least one")
     last_r, last_c = len(rows) - 1, width - 1
@@ -168,7 +184,7 @@ def _check(rows: tuple[str, ...], name: str) -> None:
 
 
 def load_layout_file(path: str | Path) -> Layout:
-    """Read a user layout: plain grid text, or an overcooked_ai ``.layout`` dict with a "grid" key."""
+    """Read a user layout: plain grid text, or an overcooked_ai ``.layout`` dict with "grid"."""
     path = Path(path)
     try:
         text = path.read_text()
@@ -177,7 +193,8 @@ def load_layout_file(path: str | Path) -> Layout:
     if text.lstrip().startswith("{"):
         try:
             spec = ast.literal_eval(text)
-            text = spec["grid"]
+            # overcooked_ai strips every grid row (its files indent all rows but the first).
+            text = "\n".join(row.strip() for row in spec["grid"].split("\n"))
         except (ValueError, SyntaxError, KeyError, TypeError):
             raise LayoutError(
                 f"layout file {str(path)!r} looks like an overcooked_ai dict but has no "
@@ -226,13 +243,15 @@ CLASSIC_GRIDS = {
 LAYOUTS: MappingProxyType[str, Layout] = MappingProxyType(
     {name: parse_grid(grid, name) for name, grid in CLASSIC_GRIDS.items()}
 )
-ALIASES: MappingProxyType[str, str] = MappingProxyType({
-    "asymm_advantages": "asymmetric_advantages",
-    "coord_ring": "coordination_ring",
-    "forced_coord": "forced_coordination",
-    "random0": "forced_coordination",
-    "random3": "counter_circuit",
-})
+ALIASES: MappingProxyType[str, str] = MappingProxyType(
+    {
+        "asymm_advantages": "asymmetric_advantages",
+        "coord_ring": "coordination_ring",
+        "forced_coord": "forced_coordination",
+        "random0": "forced_coordination",
+        "random3": "counter_circuit",
+    }
+)
 
 
 def get_layout(name_or_path: str | Layout) -> Layout:

@@ -55,7 +55,12 @@ def path_tables(layout: Layout) -> PathTables:
             s = queue.popleft()
             for d, delta in enumerate(deltas):
                 prev = s - delta  # from prev, moving in direction d leads to s
-                if 0 <= prev < n and floor[prev] and _adjacent(prev, s, w) and steps[target, prev] == UNREACHABLE:
+                if (
+                    0 <= prev < n
+                    and floor[prev]
+                    and _adjacent(prev, s, w)
+                    and steps[target, prev] == UNREACHABLE
+                ):
                     steps[target, prev] = steps[target, s] + 1
                     first[target, prev] = d
                     queue.append(prev)
@@ -69,7 +74,9 @@ def _adjacent(a: int, b: int, w: int) -> bool:
     return abs(ax - bx) + abs(ay - by) == 1
 
 
-def action_towards(tables: PathTables, pos: np.ndarray, facing: np.ndarray, target: np.ndarray) -> np.ndarray:
+def action_towards(
+    tables: PathTables, pos: np.ndarray, facing: np.ndarray, target: np.ndarray
+) -> np.ndarray:
     """The next action of each game's player to interact with its target tile.
 
     Args:

@@ -1,0 +1,115 @@
+"""Throughput measurements: our engine, and JaxMARL's on the same machine for comparison."""
+
+from __future__ import annotations
+
+import time
+import warnings
+
+import numpy as np
+
+from ahtbench.overcooked import engine
+from ahtbench.overcooked.layouts import ALIASES, Layout
+from ahtbench.overcooked.observe import observe
+
+WARMUP_STEPS = 20
+
+
+def bench_env(layout: Layout, batch: int, steps: int, seed: int = 0) -> dict:
+    """Step B games with uniformly random joint actions, observing both seats every step.
+
+    One env step = one joint transition of one game, so the rate is B * steps / seconds.
+    """
+    rng = np.random.default_rng(seed)
+    state = engine.reset(layout, batch, seed)
+    obs = observe(state)
+    for _ in range(WARMUP_STEPS):
+        state, *_ = engine.step(state, rng.integers(0, 6, size=(batch, 2)))
+        observe(state, out=obs)
+    state = engine.reset(layout, batch, seed)
+    start = time.perf_counter()
+    for _ in range(steps):
+        state, _, _, done = engine.step(state, rng.integers(0, 6, size=(batch, 2)))
+        if done[0]:
+            state = engine.reset(layout, batch, rng)
+        observe(state, out=obs)
+    seconds = time.perf_counter() - start
+    return {
+        "env_steps_per_s": batch * steps / seconds,
+        "batch": batch,
+        "layout": layout.name,
+        "steps": steps,
+        "seconds": seconds,
+        "engine": "ahtbench",
+    }
+
+
+def jaxmarl_layout_name(layout: Layout) -> str:
+    from jaxmarl.environments.overcooked import overcooked_layouts
+
+    if layout.name in overcooked_layouts:
+        return layout.name
+    for alias, name in ALIASES.items():
+        if name == layout.name and alias in overcooked_layouts:
+            return alias
+    raise ValueError(f"JaxMARL has no layout {layout.name!r}")
+
+
+def bench_jaxmarl_env(
+    layout: Layout, batch: int, steps: int, seed: int = 0, auto_reset: bool = True
+) -> dict:
+    """JaxMARL 0.2.0's jit(vmap(step)) inside lax.scan with random actions (needs the parity extra).
+
+    Observations are folded into a checksum carried through the scan, so XLA cannot skip
+    computing them; compilation is excluded from the timing. `auto_reset=True` times the public
+    `step` (which also computes a reset state every step, as JaxMARL's auto-reset does);
+    False times `step_env`, the transition alone.
+    """
+    try:
+        import jax
+        import jax.numpy as jnp
+        from jaxmarl.environments.overcooked import Overcooked, overcooked_layouts
+    except ImportError as err:
+        from ahtbench.errors import UserError
+
+        raise UserError(
+            f"JaxMARL is not installed ({err.name}): pip install -e '.[parity]'"
+        ) from None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        env = Overcooked(layout=overcooked_layouts[jaxmarl_layout_name(layout)])
+
+    def run(key):
+        _, state = jax.vmap(env.reset)(jax.random.split(key, batch))
+
+        def body(carry, _):
+            state, key, checksum = carry
+            key, k_act, k_step = jax.random.split(key, 3)
+            a = jax.random.randint(k_act, (batch, 2), 0, 6)
+            obs, state, _, _, _ = jax.vmap(env.step if auto_reset else env.step_env)(
+                jax.random.split(k_step, batch), state, {"agent_0": a[:, 0], "agent_1": a[:, 1]}
+            )
+            checksum += obs["agent_0"].sum(dtype=jnp.uint32) + obs["agent_1"].sum(dtype=jnp.uint32)
+            return (state, key, checksum), None
+
+        (_, _, checksum), _ = jax.lax.scan(body, (state, key, jnp.uint32(0)), None, length=steps)
+        return checksum
+
+    run = jax.jit(run)
+    run(jax.random.PRNGKey(seed + 1)).block_until_ready()  # compile
+    start = time.perf_counter()
+    run(jax.random.PRNGKey(seed)).block_until_ready()
+    seconds = time.perf_counter() - start
+    return {
+        "env_steps_per_s": batch * steps / seconds,
+        "batch": batch,
+        "layout": layout.name,
+        "steps": steps,
+        "seconds": seconds,
+        "engine": f"jaxmarl {_version('jaxmarl')} {'step' if auto_reset else 'step_env'}",
+    }
+
+
+def _version(package: str) -> str:
+    from importlib.metadata import version
+
+    return version(package)

@@ -1,0 +1,87 @@
+"""`ahtbench bench`: throughput measurements (`bench env`; later issues add more)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+
+from ahtbench import bench
+from ahtbench.overcooked.layouts import get_layout
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "bench", help="measure throughput", description="Measure throughput on this machine."
+    )
+    kinds = p.add_subparsers(dest="bench", metavar="KIND", required=True)
+    env = kinds.add_parser(
+        "env",
+        help="engine env-steps/s with random actions and observations",
+        description="Step B games with random joint actions and compute both seats' observations "
+        "every step. One env step = one joint transition of one game.",
+    )
+    env.add_argument("--layout", default="cramped_room", help="layout (default: cramped_room)")
+    env.add_argument(
+        "--batch", type=int, default=1024, help="games stepped together (default: 1024)"
+    )
+    env.add_argument("--steps", type=int, default=2000, help="steps to time (default: 2000)")
+    env.add_argument("--seed", type=int, default=0)
+    env.add_argument(
+        "--jaxmarl",
+        action="store_true",
+        help="also time JaxMARL 0.2.0's jit(vmap(step)) and jit(vmap(step_env)) in lax.scan "
+        "on the same machine (needs the parity extra)",
+    )
+    env.add_argument("--json", type=Path, metavar="PATH", help="write the figures as JSON")
+    env.set_defaults(run=run_env)
+
+
+def run_env(args: argparse.Namespace) -> int:
+    from ahtbench.errors import UserError
+
+    if args.batch < 1 or args.steps < 1:
+        raise UserError("--batch and --steps must be positive")
+    layout = get_layout(args.layout)
+    console = Console()
+    with console.status(f"stepping {args.batch} games of {layout.name} for {args.steps} steps"):
+        ours = bench.bench_env(layout, args.batch, args.steps, args.seed)
+    result = dict(ours)
+    rows = [ours]
+    if args.jaxmarl:
+        for auto_reset in (True, False):
+            with console.status("timing JaxMARL (compiling first)"):
+                rows.append(
+                    bench.bench_jaxmarl_env(
+                        layout, args.batch, args.steps, args.seed, auto_reset=auto_reset
+                    )
+                )
+        # Compare with JaxMARL's faster variant, to be conservative.
+        fastest = max(r["env_steps_per_s"] for r in rows[1:])
+        result["jaxmarl"] = rows[1:]
+        result["jaxmarl_env_steps_per_s"] = fastest
+        result["speedup_vs_jaxmarl"] = ours["env_steps_per_s"] / fastest
+    result["machine"] = (
+        f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    )
+    table = Table(
+        title=f"{layout.name}, B={args.batch}, {args.steps} steps, observations every step"
+    )
+    for col in ("engine", "env steps/s", "seconds"):
+        table.add_column(col, justify="right")
+    for row in rows:
+        table.add_row(row["engine"], f"{row['env_steps_per_s']:,.0f}", f"{row['seconds']:.2f}")
+    console.print(table)
+    if "speedup_vs_jaxmarl" in result:
+        console.print(
+            f"speed-up over JaxMARL's faster variant: {result['speedup_vs_jaxmarl']:.2f}x"
+        )
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=2) + "\n")
+    return 0

@@ -1,0 +1,87 @@
+"""`ahtbench play`: one episode between two players, optionally drawn step by step."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from rich.console import Console
+from rich.live import Live
+
+from ahtbench.agent import IdleAgent, RandomAgent
+from ahtbench.errors import UserError
+from ahtbench.overcooked.layouts import get_layout
+from ahtbench.overcooked.render import render_rich
+from ahtbench.rollout import play
+
+BUILTIN_PLAYERS = {"random": RandomAgent, "idle": IdleAgent}
+
+
+def make_player(name: str, layout: str):
+    """A player by name: a built-in (random, idle) or, once registered, a partner id."""
+    if name in BUILTIN_PLAYERS:
+        return BUILTIN_PLAYERS[name](layout)
+    try:
+        from ahtbench import partners
+    except ImportError:
+        partners = None
+    if partners is not None and hasattr(partners, "build"):
+        return partners.build(name)
+    raise UserError(f"unknown player {name!r}: use one of {', '.join(BUILTIN_PLAYERS)}")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "play",
+        help="play one episode between two players and print the score",
+        description="Play one 400-step episode between two players and print the score. "
+        "Players: random, idle, or a partner id from `ahtbench partners list`.",
+    )
+    p.add_argument(
+        "--layout", default="cramped_room", help="layout name or grid file (default: cramped_room)"
+    )
+    p.add_argument(
+        "--agents",
+        default="random,random",
+        metavar="A,B",
+        help="player 0 and player 1, comma-separated (default: random,random)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="game seed (default: 0)")
+    p.add_argument("--render", action="store_true", help="draw the kitchen at every step")
+    p.add_argument(
+        "--fps", type=float, default=20.0, help="frames per second with --render (default: 20)"
+    )
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    layout = get_layout(args.layout)
+    names = [n.strip() for n in args.agents.split(",")]
+    if len(names) != 2:
+        raise UserError(f"--agents takes two players separated by a comma, got {args.agents!r}")
+    seat0, seat1 = (make_player(n, layout.name) for n in names)
+    console = Console()
+    if args.render and console.is_terminal:
+        with Live(console=console, auto_refresh=False) as live:
+
+            def draw(state, returns):
+                live.update(render_rich(state, 0, float(returns[0])), refresh=True)
+                time.sleep(1.0 / max(args.fps, 1e-3))
+
+            episodes = play(layout, seat0, seat1, 1, args.seed, on_step=draw)
+    elif args.render:
+        episodes = play(
+            layout,
+            seat0,
+            seat1,
+            1,
+            args.seed,
+            on_step=lambda state, returns: console.print(render_rich(state, 0, float(returns[0]))),
+        )
+    else:
+        episodes = play(layout, seat0, seat1, 1, args.seed)
+    console.print(
+        f"{layout.name}: {names[0]} + {names[1]} scored [bold]{episodes.returns[0]:g}[/] "
+        f"({int(episodes.soups[0])} soups) in 400 steps, seed {args.seed}"
+    )
+    return 0

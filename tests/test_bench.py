@@ -1,0 +1,34 @@
+"""Engine throughput under pytest-benchmark (enable with --benchmark-enable); no timed asserts."""
+
+import numpy as np
+
+from ahtbench.bench import bench_env
+from ahtbench.overcooked import engine
+from ahtbench.overcooked.layouts import LAYOUTS
+from ahtbench.overcooked.observe import observe
+
+
+def test_step_and_observe_1024_cramped_room_games(benchmark):
+    layout = LAYOUTS["cramped_room"]
+    rng = np.random.default_rng(0)
+    state = engine.reset(layout, 1024, 0)
+    obs = observe(state)
+    actions = rng.integers(0, 6, size=(1024, 2))
+
+    def one_step():
+        nonlocal state
+        state, reward, _, _ = engine.step(state, actions)
+        observe(state, out=obs)
+        return reward
+
+    reward = benchmark(one_step)
+    assert reward.shape == (1024,)
+
+
+def test_bench_env_reports_steps_per_second():
+    result = bench_env(LAYOUTS["cramped_room"], batch=8, steps=500)
+    assert (
+        result["env_steps_per_s"] > 0
+        and result["batch"] == 8
+        and result["layout"] == "cramped_room"
+    )

@@ -1,0 +1,52 @@
+import json
+
+import pytest
+
+from ahtbench.cli import main
+
+
+def test_play_prints_the_score(capsys):
+    assert main(["play", "--layout", "cramped_room", "--agents", "random,idle"]) == 0
+    assert "scored" in capsys.readouterr().out
+
+
+def test_play_render_draws_frames_and_the_score(capsys):
+    assert main(["play", "--agents", "idle,idle", "--render"]) == 0
+    out = capsys.readouterr().out
+    assert "step 400" in out and "scored 0" in out
+
+
+def test_play_with_unknown_layout_exits_2_with_one_line(capsys):
+    assert main(["play", "--layout", "nowhere"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: unknown layout 'nowhere'") and "\n" not in err
+
+
+def test_play_with_one_agent_exits_2(capsys):
+    assert main(["play", "--agents", "random"]) == 2
+    assert "two players" in capsys.readouterr().err
+
+
+def test_play_accepts_a_layout_file(tmp_path, capsys):
+    grid = tmp_path / "big.txt"
+    grid.write_text("XXXPXXXX\nO 1    X\nX  XX  S\nD    2 X\nXXXXPXXX\n")
+    assert main(["play", "--layout", str(grid)]) == 0
+    assert capsys.readouterr().out.startswith("big:")
+
+
+def test_bench_env_writes_json(tmp_path):
+    path = tmp_path / "bench.json"
+    assert main(["bench", "env", "--batch", "16", "--steps", "50", "--json", str(path)]) == 0
+    result = json.loads(path.read_text())
+    assert (
+        result["batch"] == 16
+        and result["layout"] == "cramped_room"
+        and result["env_steps_per_s"] > 0
+    )
+
+
+def test_help_lists_subcommands(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    out = capsys.readouterr().out
+    assert "play" in out and "bench" in out

@@ -1,0 +1,49 @@
+import numpy as np
+import pytest
+
+from ahtbench.overcooked import engine
+from ahtbench.overcooked.layouts import LAYOUTS
+from ahtbench.overcooked.observe import observe
+from ahtbench.overcooked.spaces import observation_space
+
+
+@pytest.mark.parametrize("name", LAYOUTS)
+def test_observation_matches_declared_space(name):
+    layout = LAYOUTS[name]
+    obs = observe(engine.reset(layout, 3, 0))
+    space = observation_space(layout)
+    assert obs.shape == (2, 3, *space.shape) and obs.dtype == space.dtype
+    assert all(space.contains(obs[seat, g]) for seat in (0, 1) for g in range(3))
+
+
+@pytest.mark.parametrize("name", LAYOUTS)
+def test_each_seat_sees_its_own_position_in_channel_zero(name):
+    layout = LAYOUTS[name]
+    s = engine.reset(layout, 2, 0)
+    obs = observe(s)
+    for seat in (0, 1):
+        own = obs[seat, :, :, :, 0].reshape(2, -1).argmax(axis=1)
+        other = obs[seat, :, :, :, 1].reshape(2, -1).argmax(axis=1)
+        assert (own == s.pos[:, seat]).all() and (other == s.pos[:, 1 - seat]).all()
+
+
+def test_urgency_layer_turns_on_with_fewer_than_40_steps_left():
+    layout = LAYOUTS["cramped_room"]
+    s = engine.reset(layout, 1, 0)
+    flags = []
+    for _ in range(engine.HORIZON):
+        s, *_ = engine.step(s, np.full((1, 2), 4))
+        flags.append(observe(s)[0, 0, :, :, 25].all())
+    assert flags.index(True) == engine.HORIZON - 40
+
+
+def test_observe_into_a_buffer_equals_a_fresh_observation():
+    s = engine.reset(LAYOUTS["counter_circuit"], 4, 1)
+    buf = np.zeros((2, 4, 5, 8, 26), np.uint8)
+    assert np.array_equal(observe(s, out=buf), observe(s))
+
+
+def test_observe_rejects_a_buffer_of_the_wrong_shape():
+    s = engine.reset(LAYOUTS["cramped_room"], 4, 1)
+    with pytest.raises(ValueError, match="out must be"):
+        observe(s, out=np.zeros((2, 4, 5, 4, 26), np.uint8))
