@@ -47,3 +47,14 @@ def test_observe_rejects_a_buffer_of_the_wrong_shape():
     s = engine.reset(LAYOUTS["cramped_room"], 4, 1)
     with pytest.raises(ValueError, match="out must be"):
         observe(s, out=np.zeros((2, 4, 5, 4, 26), np.uint8))
+
+
+def test_observation_is_the_encoding_table_looked_up_at_the_cell_codes():
+    from ahtbench.overcooked.observe import cell_codes, encoding_table
+
+    rng = np.random.default_rng(0)
+    s = engine.reset(LAYOUTS["coordination_ring"], 8, 0)
+    for _ in range(380):
+        s, *_ = engine.step(s, rng.integers(0, 6, (8, 2)))
+    expected = observe(s).reshape(2, 8, -1, 26)
+    assert np.array_equal(encoding_table()[cell_codes(s)], expected)

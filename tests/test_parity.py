@@ -53,4 +53,6 @@ def test_parity_run_exercises_every_reward_event_on_every_layout(parity_runs, ev
 
 
 def test_parity_run_includes_at_least_100_deliveries(parity_runs):
-    assert sum(events["deliveries"] for _, events in parity_runs.values()) >= 100
+    total = sum((events for _, events in parity_runs.values()), Counter())
+    print(f"parity totals over {total['steps'] // 400} episodes: {dict(total)}")  # shown with -rP
+    assert total["deliveries"] >= 100

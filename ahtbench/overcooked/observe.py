@@ -98,6 +98,38 @@ def _encoding_table() -> np.ndarray:
     return table.reshape(2 * _N_CODES, N_CHANNELS)
 
 
+def encoding_table() -> np.ndarray:
+    """(N_CODES, 26) uint8: row c is the 26 channels of a cell whose code is c (read-only)."""
+    return _encoding_table()
+
+
+N_CODES = 2 * _N_CODES
+
+
+def cell_codes(state: State) -> np.ndarray:
+    """Per-seat cell codes, from which observations are one table lookup:
+    ``observe(state)[seat, b].reshape(H * W, 26) == encoding_table()[cell_codes(state)[seat, b]]``.
+
+    Returns:
+        (2, B, H * W) int64 codes in [0, N_CODES).
+    """
+    n, n_cells = state.cells.shape
+    urgent = (HORIZON - state.time) < URGENCY_STEPS
+    codes = np.empty((2, n, n_cells), np.int64)
+    codes[0] = state.cells
+    player_code = _PLAYER + state.facing * len(Item) + state.held
+    if urgent.any():
+        codes[0, urgent] += _N_CODES
+        player_code[urgent] += _N_CODES
+    codes[1] = codes[0]
+    player_cells = state.pos + (np.arange(n) * n_cells)[:, None]
+    for seat in (0, 1):
+        flat = codes[seat].reshape(-1)
+        flat[player_cells[:, seat]] = player_code[:, seat]
+        flat[player_cells[:, 1 - seat]] = player_code[:, 1 - seat] + 4 * len(Item)
+    return codes
+
+
 def observe(state: State, out: np.ndarray | None = None) -> np.ndarray:
     """Observations of both seats.
 
@@ -116,21 +148,9 @@ def observe(state: State, out: np.ndarray | None = None) -> np.ndarray:
         out = np.empty(shape, np.uint8)
     elif out.shape != shape or out.dtype != np.uint8:
         raise ValueError(f"out must be a uint8 array of shape {shape}; got {out.dtype} {out.shape}")
-    table = _encoding_table()
-    urgent = (HORIZON - state.time) < URGENCY_STEPS
-    codes = state.cells.astype(np.int64)
-    player_code = _PLAYER + state.facing * len(Item) + state.held
-    if urgent.any():
-        codes[urgent] += _N_CODES
-        player_code[urgent] += _N_CODES
-    player_cells = state.pos + (np.arange(n) * n_cells)[:, None]
-    flat_out = out.reshape(2, n, n_cells, N_CHANNELS)
-    for seat in (0, 1):
-        seat_codes = codes.copy() if seat == 0 else codes
-        flat = seat_codes.reshape(-1)
-        flat[player_cells[:, seat]] = player_code[:, seat]
-        flat[player_cells[:, 1 - seat]] = player_code[:, 1 - seat] + 4 * len(Item)
-        np.take(table, seat_codes, axis=0, out=flat_out[seat])
+    np.take(
+        _encoding_table(), cell_codes(state), axis=0, out=out.reshape(2, n, n_cells, N_CHANNELS)
+    )
     return out
 
 
