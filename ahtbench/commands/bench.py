@@ -41,6 +41,21 @@ def register(subparsers) -> None:
     env.add_argument("--json", type=Path, metavar="PATH", help="write the figures as JSON")
     env.set_defaults(run=run_env)
 
+    tr = kinds.add_parser(
+        "train",
+        help="PPO self-play env-steps/s with the default config",
+        description="Train self-play PPO with the default config for a number of env steps and "
+        "report the rate, updates included, and the mean return of the last episodes.",
+    )
+    tr.add_argument("--layout", default="cramped_room", help="layout (default: cramped_room)")
+    tr.add_argument(
+        "--steps", type=int, default=200_000, help="env steps to train (default: 200000)"
+    )
+    tr.add_argument("--threads", type=int, default=2, help="torch threads (default: 2)")
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--json", type=Path, metavar="PATH", help="write the figures as JSON")
+    tr.set_defaults(run=run_train)
+
 
 def run_env(args: argparse.Namespace) -> int:
     from ahtbench.errors import UserError
@@ -84,4 +99,40 @@ def run_env(args: argparse.Namespace) -> int:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+def run_train(args: argparse.Namespace) -> int:
+    import math
+
+    import torch
+
+    from ahtbench.errors import UserError
+    from ahtbench.train.ppo import PPOConfig, train
+
+    if args.steps < 1:
+        raise UserError("--steps must be positive")
+    torch.set_num_threads(args.threads)
+    config = PPOConfig(layout=get_layout(args.layout).name, env_steps=args.steps, seed=args.seed)
+    console = Console()
+    with console.status(f"training self-play PPO for {config.updates} updates"):
+        result = train(config)
+    returns = [r["episode_return"] for r in result.curve if not math.isnan(r["episode_return"])]
+    figures = {
+        "env_steps_per_s": result.env_steps_per_s,
+        "env_steps": result.env_steps,
+        "seconds": result.seconds,
+        "final_return": returns[-1] if returns else None,
+        "layout": config.layout,
+        "threads": args.threads,
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+    }
+    console.print(
+        f"{config.layout}: {result.env_steps:,} env steps in {result.seconds:.1f} s = "
+        f"[bold]{result.env_steps_per_s:,.0f}[/] env-steps/s; last mean return "
+        f"{figures['final_return']}"
+    )
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(figures, indent=2) + "\n")
     return 0

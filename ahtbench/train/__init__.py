@@ -1,0 +1,1 @@
+"""Trainers that produce partners and reference entries (behaviour cloning in `bc`)."""
