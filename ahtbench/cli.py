@@ -18,6 +18,12 @@ from ahtbench.errors import UserError
 COMMAND_MODULES = (
     "ahtbench.commands.play",
     "ahtbench.commands.bench",
+    "ahtbench.commands.evaluate",
+    "ahtbench.commands.data",
+    "ahtbench.commands.train_partners",
+    "ahtbench.commands.report_bc",
+    "ahtbench.commands.partners",
+    "ahtbench.commands.train_reference",
 )
 
 

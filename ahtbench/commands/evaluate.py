@@ -1,0 +1,171 @@
+"""`ahtbench evaluate PATH`: score a submission against every held-out partner and store it."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+import typing
+
+from rich import box
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    ProgressColumn,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.progress import Progress as RichProgress
+from rich.table import Table
+from rich.text import Text
+
+from ahtbench.evaluate import EvalConfig, Evaluation, Progress, evaluate
+
+
+def _option_type(annotation) -> type:
+    """int, float or str from a field's type hint (``X | None`` counts as X)."""
+    args = [a for a in typing.get_args(annotation) if a is not type(None)]
+    return args[0] if args else annotation
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "evaluate",
+        help="score an agent against every held-out partner (cross-play) and store the results",
+        description="Play a submission (an agent .py file or a checkpoint .pt) with every "
+        "held-out partner of the chosen layouts, in both seats, with fixed seeds; store every "
+        "episode in the results file and print a summary. Rerunning the same command resumes.",
+    )
+    hints = typing.get_type_hints(EvalConfig)
+    for f in dataclasses.fields(EvalConfig):
+        help_text = f.metadata["help"]
+        if f.name == "path":
+            p.add_argument("path", metavar="PATH", help=help_text)
+        elif f.name == "layouts":
+            p.add_argument("--layouts", nargs="+", metavar="LAYOUT", help=help_text)
+        elif hints[f.name] is bool:
+            p.add_argument(f"--{f.name}", action="store_true", help=help_text)
+        else:
+            default = f.default
+            p.add_argument(
+                f"--{f.name.replace('_', '-')}",
+                dest=f.name,
+                type=_option_type(hints[f.name]),
+                default=default,
+                metavar=f.metadata.get("metavar", f.name.upper()),
+                help=f"{help_text}"
+                + ("" if "default" in help_text or default is None else f" (default: {default})"),
+            )
+    p.set_defaults(run=run)
+
+
+def config_from_args(args: argparse.Namespace) -> EvalConfig:
+    values = {f.name: getattr(args, f.name) for f in dataclasses.fields(EvalConfig)}
+    if values["layouts"] is not None:
+        values["layouts"] = tuple(values["layouts"])
+    return EvalConfig(**values)
+
+
+class _EpisodesPerSecond(ProgressColumn):
+    def render(self, task) -> Text:
+        elapsed = task.elapsed or 0.0
+        rate = task.fields.get("episodes", 0) / elapsed if elapsed > 0 else 0.0
+        return Text(f"{rate:,.0f} episodes/s", style="progress.data.speed")
+
+
+def run(args: argparse.Namespace) -> int:
+    config = config_from_args(args)
+    err = Console(stderr=True)
+    out = Console()
+    columns = (
+        TextColumn("[progress.description]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("runs"),
+        _EpisodesPerSecond(),
+        TimeElapsedColumn(),
+        TextColumn("eta"),
+        TimeRemainingColumn(),
+    )
+    started = time.perf_counter()
+    with RichProgress(*columns, console=err, transient=True, disable=not err.is_terminal) as bar:
+        task = bar.add_task("evaluating", total=None, episodes=0)
+
+        def advance(runs: int, episodes: int) -> None:
+            done = bar.tasks[0].fields["episodes"] + episodes
+            bar.update(task, advance=runs, episodes=done)
+
+        progress = Progress(
+            start=lambda total: bar.update(task, total=total, description="evaluating"),
+            advance=advance,
+            note=lambda text: bar.update(task, description=text),
+        )
+        evaluation = evaluate(config, progress=progress)
+    wall = time.perf_counter() - started
+    for table in summary_tables(evaluation):
+        out.print(table)
+    played = 2 * (len(evaluation.pairs) - evaluation.skipped)
+    skipped = f" ({2 * evaluation.skipped} already stored)" if evaluation.skipped else ""
+    out.print(
+        f"{evaluation.record.name}: {played} runs played in {wall:.1f} s{skipped}; "
+        f"results in {config.db}" + (f", summary in {config.json}" if config.json else ""),
+        highlight=False,
+    )
+    return 0
+
+
+def _fmt(value: float | None, digits: int = 1) -> str:
+    return "-" if value is None else f"{value:.{digits}f}"
+
+
+def _ci(ci: list, digits: int) -> str:
+    return f"{_fmt(ci[0], digits)}–{_fmt(ci[1], digits)}"
+
+
+def summary_tables(evaluation: Evaluation) -> tuple[Table, Table]:
+    """(mean return by partner category x layout, scores by category with 95% CIs)."""
+    s = evaluation.summary
+    layouts = s["layouts"]
+    title = f"{s['submission']['name']}: {s['episodes_per_seat']} episodes per partner and seat"
+    by_layout = Table(title=f"{title}: mean return", title_justify="left", box=box.SIMPLE_HEAD)
+    by_layout.add_column("category")
+    for layout in layouts:
+        by_layout.add_column(layout.replace("_", " "), justify="right")
+    by_layout.add_column("all", justify="right")
+    rows = [*s["categories"].items(), ("all", s["overall"])]
+    for name, group in rows:
+        cells = [
+            s["by_layout"][lay] if name == "all" else s["by_category_layout"].get(f"{name}|{lay}")
+            for lay in layouts
+        ]
+        by_layout.add_row(
+            name,
+            *(_fmt(c["mean_return"]) if c else "" for c in cells),
+            _fmt(group["mean_return"]),
+            style="bold" if name == "all" else None,
+        )
+    scores = Table(
+        title="scores over partners, with 95% stratified bootstrap CIs",
+        title_justify="left",
+        box=box.SIMPLE_HEAD,
+        caption="n: partners; norm.: min(return / reference return, 1) per partner, "
+        "averaged; IQM: interquartile mean of the normalized scores",
+        caption_justify="left",
+    )
+    for column in ("category", "n", "return", "CI", "norm.", "CI", "IQM", "CI"):
+        scores.add_column(column, justify="left" if column == "category" else "right")
+    for name, g in rows:
+        scores.add_row(
+            name,
+            str(g["n_tasks"]),
+            _fmt(g["mean_return"]),
+            _ci(g["mean_return_ci"], 1),
+            _fmt(g["normalized"], 2),
+            _ci(g["normalized_ci"], 2),
+            _fmt(g["iqm"], 2),
+            _ci(g["iqm_ci"], 2),
+            style="bold" if name == "all" else None,
+        )
+    return by_layout, scores

@@ -1,0 +1,224 @@
+"""`ahtbench partners`: list the registered partners, show one, and cross-play them."""
+
+from __future__ import annotations
+
+import argparse
+import fnmatch
+import json
+from pathlib import Path
+
+import numpy as np
+from rich import box
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from ahtbench import partners
+from ahtbench.errors import UserError
+from ahtbench.overcooked.layouts import LAYOUTS, get_layout
+from ahtbench.partners import Category, Split
+
+SHOW_EPISODES = 20
+CHEF = "chef/{layout}-v1"
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "partners",
+        help="the partner registry: list, show, cross-play",
+        description="The registered partners: scripted chefs with human biases, floors, and "
+        "(once added) behaviour-cloned and self-play partners. Held-out partners are the "
+        "evaluator's; trainers may only load train-visible ones.",
+    )
+    sub = p.add_subparsers(dest="partners_command", metavar="ACTION", required=True)
+
+    ls = sub.add_parser(
+        "list",
+        help="list partners as a table (or JSON)",
+        description="List registered partners, filtered by any of the options.",
+    )
+    ls.add_argument("--layout", help="only partners on this layout")
+    ls.add_argument("--split", choices=[s.value for s in Split], help="only this split")
+    ls.add_argument("--category", choices=[c.value for c in Category], help="only this category")
+    ls.add_argument("--json", action="store_true", help="print the specs as JSON")
+    ls.set_defaults(run=run_list)
+
+    show = sub.add_parser(
+        "show",
+        help="one partner's spec and a short rollout with the chef",
+        description="Print one partner's spec, then play it with the "
+        "scripted chef on its layout in both seats.",
+    )
+    show.add_argument("id", help="partner id, e.g. chef-slowed-0.5/cramped_room-v1")
+    show.add_argument(
+        "--episodes",
+        type=int,
+        default=SHOW_EPISODES,
+        help=f"episodes per seat (default: {SHOW_EPISODES})",
+    )
+    show.add_argument("--seed", type=int, default=0, help="game seed (default: 0)")
+    show.set_defaults(run=run_show)
+
+    cross = sub.add_parser(
+        "crossplay",
+        help="every partner with every partner on one layout, both seats",
+        description="Play every ordered pair of partners on one layout (so both seats) and "
+        "print each partner's mean return; the full matrix goes to --csv / --json.",
+    )
+    cross.add_argument("--layout", required=True, help="layout name")
+    cross.add_argument(
+        "--episodes", type=int, default=10, help="episodes per ordered pair (default: 10)"
+    )
+    cross.add_argument("--seed", type=int, default=0, help="game seed of every pair (default: 0)")
+    cross.add_argument("--split", choices=[s.value for s in Split], help="only this split")
+    cross.add_argument(
+        "--partners",
+        default="*",
+        metavar="GLOB",
+        help="only partners whose id matches, e.g. 'chef*' (default: all)",
+    )
+    cross.add_argument("--json", type=Path, metavar="PATH", help="write the matrix as JSON")
+    cross.add_argument("--csv", type=Path, metavar="PATH", help="write the matrix as CSV")
+    cross.set_defaults(run=run_crossplay)
+
+
+def _layout_name(name: str | None) -> str | None:
+    if name is None:
+        return None
+    layout = get_layout(name)
+    if layout.name not in LAYOUTS:
+        raise UserError(f"partners exist only for the classic layouts: {', '.join(LAYOUTS)}")
+    return layout.name
+
+
+def _params_text(spec: partners.PartnerSpec) -> str:
+    return ", ".join(f"{k}={v}" for k, v in spec.params) or "-"
+
+
+def run_list(args: argparse.Namespace) -> int:
+    specs = partners.select(_layout_name(args.layout), args.split, args.category)
+    if args.json:
+        print(json.dumps([s.to_dict() for s in specs], indent=2))
+        return 0
+    console = Console()
+    # Long ids fold rather than being cut, so they stay whole; descriptions only where they fit.
+    described = console.width >= 140
+    table = Table(
+        title=f"{len(specs)} partners (partner set v{partners.PARTNER_SET_VERSION})",
+        box=box.SIMPLE_HEAD,
+    )
+    table.add_column("id", overflow="fold", ratio=3)
+    for col in ("category", "split"):
+        table.add_column(col, no_wrap=True)
+    table.add_column("params", overflow="fold", ratio=2)
+    if described:
+        table.add_column("description")
+    for s in specs:
+        split = f"[bold]{s.split}[/]" if s.held_out else str(s.split)
+        row = [s.id, str(s.category), split, _params_text(s)]
+        table.add_row(*row, *([s.description] if described else []))
+    console.print(table)
+    return 0
+
+
+def _mean_ci(returns: np.ndarray) -> str:
+    half = 1.96 * returns.std(ddof=1) / np.sqrt(len(returns)) if len(returns) > 1 else 0.0
+    return f"{returns.mean():.1f} ± {half:.1f}"
+
+
+def run_show(args: argparse.Namespace) -> int:
+    from ahtbench.rollout import play
+
+    if args.episodes < 1:
+        raise UserError("--episodes must be at least 1")
+    spec = partners.get_spec(args.id)
+    console = Console()
+    table = Table(show_header=False, title=spec.id)
+    for key, value in spec.to_dict().items():
+        if key == "params":
+            value = _params_text(spec)
+        table.add_row(key, "-" if value is None else str(value))
+    console.print(table)
+    chef = partners.get_spec(CHEF.format(layout=spec.layout))
+    with console.status(f"playing {args.episodes} episodes per seat with {chef.id}"):
+        first = play(spec.layout, spec.make(), chef.make(), args.episodes, args.seed).returns
+        second = play(spec.layout, chef.make(), spec.make(), args.episodes, args.seed).returns
+    console.print(
+        f"with {chef.id}, {args.episodes} episodes per seat (mean return ± 95% CI): "
+        f"partner in seat 0 [bold]{_mean_ci(first)}[/], in seat 1 [bold]{_mean_ci(second)}[/]",
+        highlight=False,
+        soft_wrap=True,
+    )
+    return 0
+
+
+def run_crossplay(args: argparse.Namespace) -> int:
+    layout = _layout_name(args.layout)
+    if args.episodes < 1:
+        raise UserError("--episodes must be at least 1")
+    ids = [
+        s.id
+        for s in partners.select(layout, args.split)
+        if fnmatch.fnmatchcase(s.id, args.partners)
+    ]
+    if not ids:
+        raise UserError(
+            f"no partner on {layout} matches {args.partners!r}; see `ahtbench partners list`"
+        )
+    console = Console()
+    progress = Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+    )
+    with progress:
+        task = progress.add_task(f"cross-play on {layout}", total=len(ids) ** 2)
+        frame = partners.crossplay(
+            layout,
+            ids,
+            args.episodes,
+            args.seed,
+            on_pair=lambda a, b: progress.update(task, advance=1, description=f"{a} + {b}"),
+        )
+    if args.csv:
+        frame.to_csv(args.csv, index=False)
+    if args.json:
+        payload = {
+            "layout": layout,
+            "partner_set_version": partners.PARTNER_SET_VERSION,
+            "episodes": args.episodes,
+            "seed": args.seed,
+            "pairs": frame.to_dict(orient="records"),
+        }
+        args.json.write_text(json.dumps(payload, indent=2))
+
+    table = Table(
+        title=f"cross-play on {layout}: mean return over {len(ids)} partners, "
+        f"{args.episodes} episodes per ordered pair"
+    )
+    # The layout is in the title, so rows name partners by family and version only.
+    for col in (f"partner (…/{layout})", "as seat 0", "as seat 1", "with itself", "with the chef"):
+        table.add_column(col, justify="right" if col.startswith(("as", "with")) else "left")
+    chef = CHEF.format(layout=layout)
+    for pid in ids:
+        as0, as1 = frame[frame.seat0 == pid], frame[frame.seat1 == pid]
+        itself = frame[(frame.seat0 == pid) & (frame.seat1 == pid)]["mean"].iloc[0]
+        with_chef = frame[
+            ((frame.seat0 == pid) & (frame.seat1 == chef))
+            | ((frame.seat1 == pid) & (frame.seat0 == chef))
+        ]["mean"]
+        table.add_row(
+            pid.replace(f"/{layout}", ""),
+            f"{as0['mean'].mean():.1f}",
+            f"{as1['mean'].mean():.1f}",
+            f"{itself:.1f}",
+            f"{with_chef.mean():.1f}" if len(with_chef) else "-",
+        )
+    console.print(table)
+    for path in (args.csv, args.json):
+        if path:
+            console.print(f"wrote {path}")
+    return 0

@@ -1,0 +1,85 @@
+"""`ahtbench train-partners`: rebuild bundled partners; `bc` retrains the behaviour-cloned ones."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from rich.console import Console
+
+from ahtbench.errors import UserError
+from ahtbench.overcooked.layouts import ALIASES, LAYOUTS
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "train-partners",
+        help="retrain bundled partners (bc: behaviour cloning on human data)",
+        description="Retrain bundled partners from scratch with their recorded seeds.",
+    )
+    sub = p.add_subparsers(dest="partner_kind", metavar="KIND", required=True)
+    b = sub.add_parser(
+        "bc",
+        help="bc-train/<layout>-v1 (train split) and human-proxy/<layout>-v1 (test split)",
+        description="Train the BC partners on the human data (run `ahtbench data fetch` first): "
+        "bc-train/<layout>-v1 on the train split, human-proxy/<layout>-v1 on the test split. "
+        "With the recorded seeds this reproduces the bundled checkpoints in partners/bc/.",
+    )
+    b.add_argument(
+        "--layouts",
+        default=",".join(LAYOUTS),
+        metavar="A,B",
+        help="comma-separated layouts (default: all five classic layouts)",
+    )
+    b.add_argument(
+        "--splits",
+        default="train,test",
+        metavar="S,T",
+        help="human data splits to train on: train -> bc-train, test -> human-proxy "
+        "(default: both)",
+    )
+    b.add_argument(
+        "--out", type=Path, metavar="DIR", help="write here instead of the bundled partners/bc/"
+    )
+    b.add_argument(
+        "--keep-joint-waits",
+        action="store_true",
+        help="also train on the frames in which both players stayed (an ablation; use with --out)",
+    )
+    b.set_defaults(run=run_bc)
+
+
+def parse_layouts(text: str) -> list[str]:
+    names = [ALIASES.get(n.strip(), n.strip()) for n in text.split(",") if n.strip()]
+    unknown = [n for n in names if n not in LAYOUTS]
+    if unknown or not names:
+        raise UserError(
+            f"unknown layout {unknown[0] if unknown else text!r} for --layouts: "
+            f"human data exists for {', '.join(LAYOUTS)}"
+        )
+    return names
+
+
+def run_bc(args: argparse.Namespace) -> int:
+    from ahtbench.train import bc
+
+    splits = [s.strip() for s in args.splits.split(",") if s.strip()]
+    if not splits or any(s not in bc.KINDS for s in splits):
+        raise UserError(f"--splits takes train and/or test, got {args.splits!r}")
+    if args.keep_joint_waits and args.out is None:
+        raise UserError(
+            "--keep-joint-waits trains an ablation: give --out DIR so the bundled "
+            "partners are not replaced"
+        )
+    config = bc.BCConfig(drop_joint_waits=not args.keep_joint_waits)
+    console = Console()
+    for layout in parse_layouts(args.layouts):
+        for split in splits:
+            m = bc.train_partner(layout, split, config=config, out_dir=args.out)
+            console.print(
+                f"{m['id']}: {m['epochs']} epochs (best {m['best_epoch']}), validation accuracy "
+                f"{m['val_accuracy']:.3f}, cross-entropy {m['val_cross_entropy']:.3f}, "
+                f"{m['wall_time_s']:.0f} s, sha256 {m['file_sha256'][:12]}",
+                highlight=False,
+            )
+    return 0

@@ -1,0 +1,109 @@
+"""`ahtbench train-reference`: rebuild reference entries SP, BR(N), BR(H_speed), BR(H_gamma)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from ahtbench.commands.train_partners import parse_layouts
+from ahtbench.errors import UserError
+from ahtbench.overcooked.layouts import LAYOUTS
+
+
+def register(subparsers) -> None:
+    from ahtbench.train.reference import BUDGETS, ENTRIES
+
+    p = subparsers.add_parser(
+        "train-reference",
+        help="train the reference entries with the included PPO trainer",
+        description="Train what the chosen reference entries need: a self-play population (one "
+        "batched run; existing agents are reused), then each entry. Entries: "
+        + ", ".join(f"{k} = {e.label}" for k, e in ENTRIES.items())
+        + ". An entry whose checkpoint exists is kept, so an interrupted run resumes.",
+    )
+    p.add_argument(
+        "--layouts",
+        default="cramped_room",
+        metavar="A,B",
+        help=f"comma-separated layouts (default: cramped_room; all: {','.join(LAYOUTS)})",
+    )
+    p.add_argument(
+        "--entries",
+        default=",".join(ENTRIES),
+        metavar="E,F",
+        help=f"comma-separated entries (default: {','.join(ENTRIES)})",
+    )
+    p.add_argument(
+        "--budget",
+        default="smoke",
+        choices=list(BUDGETS),
+        help="env steps per agent: smoke (seconds, for CI), standard (the bundled "
+        "entries), full (default: smoke)",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("agents/reference"),
+        help="where entries go (default: agents/reference)",
+    )
+    p.add_argument(
+        "--held-out-partners",
+        type=Path,
+        metavar="DIR",
+        help="also train the held-out self-play partners into DIR and register them "
+        "in partners/self-play.json (maintainers: partners/self-play)",
+    )
+    p.add_argument("--threads", type=int, default=2, help="torch threads (default: 2)")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from ahtbench.train.reference import BUDGETS, train_reference
+
+    keys = [k.strip() for k in args.entries.split(",") if k.strip()]
+    if not keys:
+        raise UserError("--entries is empty")
+    torch.set_num_threads(max(1, args.threads))
+    console = Console()
+    tasks: dict[str, int] = {}
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed:,.0f} / {task.total:,.0f} env steps"),
+        TextColumn("return {task.fields[ret]}"),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, console=console) as bar:
+
+        def progress(task: str, total: int, row: dict) -> None:
+            if task not in tasks:
+                tasks[task] = bar.add_task(task, total=total, ret="-")
+            ret = row["episode_return"]
+            bar.update(
+                tasks[task],
+                completed=row["env_steps"],
+                **({} if ret != ret else {"ret": f"{ret:.1f}"}),
+            )
+
+        rows = train_reference(
+            parse_layouts(args.layouts),
+            keys,
+            BUDGETS[args.budget],
+            args.out,
+            held_out_dir=args.held_out_partners,
+            progress=progress,
+        )
+    table = Table(title=f"reference entries ({args.budget} budget)")
+    for col in ("layout", "entry", "checkpoint", "env steps", "wall time"):
+        table.add_column(col)
+    for r in rows:
+        wall = f"{r['wall_time_s']:.0f} s" if r["wall_time_s"] is not None else "-"
+        table.add_row(r["layout"], r["label"], r["path"], f"{r['env_steps']:,}", wall)
+    console.print(table)
+    return 0

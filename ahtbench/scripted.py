@@ -1,0 +1,663 @@
+"""The scripted chef: a sub-task planner that reads only the observation and walks shortest paths.
+
+Every step the chef decodes its seat's 26-channel observation (`decode`; the layout gives only the
+static tiles), picks one target tile per game and walks there by per-layout BFS tables,
+interacting once it faces the target. The target is the cheapest useful sub-task:
+
+* empty hands: fetch an onion while pots still miss onions, a plate while a soup cooks or is
+  ready (timed to meet the soup), or a soup left on a counter;
+* an onion goes into the fullest pot that still takes onions; a plate goes to a ready pot, else
+  waits at the cooking pot that will be ready first; a soup goes to a serving spot;
+* an item with no use right now goes on the nearest free counter; an item whose use this player
+  cannot reach at all (forced_coordination's left side) goes on a counter the partner can reach
+  (a hand-off), and a player picks useful items up from counters.
+
+The chef anticipates an active partner: an onion or plate in the partner's hands counts as on its
+way (but not from a partner that has not moved for a while, or has carried it for long).
+
+Moving around the partner: the chef plans with tables in which the partner's cell is blocked
+(precomputed for every cell, so this stays a table lookup). When both would give way in a
+corridor they would both turn back forever, so only one does (the one carrying the less advanced
+item); a chef whose only way is through the partner waits a few steps, then walks up to it; and a
+chef blocked `patience` times takes a random sidestep. An idle chef next to its partner steps
+aside now and then, since it may stand on the one cell the partner needs.
+
+Everything is vectorised over the batch (no Python loop over games); the state kept between
+steps is a few (B,) arrays. `ChefConfig` holds the bias parameters (myopic horizon, anticipation,
+sub-task preference, known latency) that `ahtbench.biases` builds its chef variants from.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections import deque
+from dataclasses import dataclass, replace
+from enum import IntEnum, StrEnum
+
+import numpy as np
+
+from ahtbench.overcooked.engine import DIRECTION_XY, ONIONS_PER_SOUP, Action, Item
+from ahtbench.overcooked.layouts import Layout, Tile, get_layout
+from ahtbench.overcooked.observe import N_CHANNELS
+from ahtbench.overcooked.paths import UNREACHABLE, path_tables
+
+# Observation channels the chef reads (see `ahtbench.overcooked.observe`).
+_SELF, _OTHER, _SELF_FACING, _OTHER_FACING = 0, 1, 2, 6
+_EMPTY_COUNTER, _POT_ONIONS, _COOK_TIME, _SOUP, _PLATE, _ONION = 11, 16, 20, 21, 22, 23
+
+# Extra cost of a path through the partner's cell, used only where no path around it exists: any
+# other sub-task is preferred, and a myopic chef does not see such a target at all.
+_THROUGH_PARTNER = 1000
+_NO_TASK = 1 << 20
+# A partner that has neither moved nor changed what it holds for this many steps is inactive:
+# the chef stops counting on it and plans around it (an idle partner would otherwise stall it).
+_ACTIVE_WINDOW = 12
+# Likewise an item the partner has carried for this many steps is no longer counted as on its way.
+_CARRY_WINDOW = 40
+# Steps to wait for the partner to clear the only way to a target before walking up to it.
+_GIVE_WAY_STEPS = 6
+# After being blocked, plan around the partner for this many steps even with right of way.
+_DETOUR_STEPS = 4
+_MOVES = np.array([Action.UP, Action.DOWN, Action.RIGHT, Action.LEFT], np.int64)
+# A plate fetch starts this many steps before the soup is done (about one walk pot -> plates).
+_PLATE_LEAD = 6
+# Plain ints: IntEnum attribute lookups cost microseconds each, and act runs every step.
+_NOTHING, _ONION_ITEM, _PLATE_ITEM, _SOUP_ITEM = (int(i) for i in Item)
+_STAY, _INTERACT = int(Action.STAY), int(Action.INTERACT)
+
+
+class _Kind(IntEnum):
+    """What the chef may interact with in a cell; a counter's kind says what lies on it."""
+
+    OTHER = 0  # floor, and pots (handled apart)
+    ONION_PILE = 1
+    PLATE_PILE = 2
+    POT = 3
+    SERVING = 4
+    COUNTER = 5  # COUNTER + Item: a counter carrying that item
+    COUNTER_ONION = 6
+    COUNTER_PLATE = 7
+    COUNTER_SOUP = 8
+
+
+_N_KINDS = len(_Kind)
+
+
+class Preference(StrEnum):
+    """Which sub-tasks a chef takes on (HSP's scripted policy families plus the full chef)."""
+
+    ALL = "all"
+    ONION_ONLY = "onion-only"  # fetch onions and fill pots, nothing else
+    DISH_ONLY = "dish-only"  # fetch plates, take soups out of pots, serve
+    PUT_ONION_EVERYWHERE = "put-onion-everywhere"  # fetch onions and drop them on random counters
+    PUT_DISH_EVERYWHERE = "put-dish-everywhere"  # fetch plates and drop them on random counters
+
+
+_SCATTERED = {
+    Preference.PUT_ONION_EVERYWHERE: _ONION_ITEM,
+    Preference.PUT_DISH_EVERYWHERE: _PLATE_ITEM,
+}
+
+
+@dataclass(frozen=True)
+class ChefConfig:
+    """Bias parameters of a scripted chef.
+
+    Attributes:
+        preference: the sub-tasks it takes on.
+        horizon: myopia: only sub-tasks whose target is at most this many steps away are seen;
+            with none in sight the chef wanders at random. None sees the whole kitchen.
+        anticipate: count onions and plates in an active partner's hands as on their way (so
+            the chef fetches what is still missing, and a plate for the pot the partner's onion
+            will fill). Myopic chefs do not anticipate.
+        patience: consecutive steps blocked by the partner before a random sidestep.
+        latency: how many steps late the chef's observations are (set together with the
+            `ahtbench.biases.delayed` wrapper). Like a person who knows their reaction time, it
+            dead-reckons its own cell and facing from the actions it took since, and does not
+            press interact again before the first press can show.
+    """
+
+    preference: Preference = Preference.ALL
+    horizon: int | None = None
+    anticipate: bool = True
+    patience: int = 2
+    latency: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "preference", Preference(self.preference))
+        if self.horizon is not None and self.horizon < 0:
+            raise ValueError(f"horizon must be None or at least 0, got {self.horizon}")
+        if self.patience < 1:
+            raise ValueError(f"patience must be at least 1, got {self.patience}")
+        if self.latency < 0:
+            raise ValueError(f"latency must be at least 0, got {self.latency}")
+
+
+@dataclass(frozen=True)
+class Scene:
+    """What one seat's observation says, decoded. B games, N = H * W cells, P pots.
+
+    Attributes:
+        pos, partner_pos: (B,) int64 flat cell of the observing player and of its partner.
+        facing: (B,) int64 `Direction` of the observing player.
+        held, partner_held: (B,) int64 `Item` in each player's hands.
+        pot_onions: (B, P) int64 onions in each pot that has not started cooking (0..3).
+        pot_time: (B, P) int64 cooking time left (1..19) of cooking pots, 0 otherwise.
+        pot_ready: (B, P) bool pots holding a finished soup.
+        counter_item: (B, N) int64 `Item` lying on each counter cell (NOTHING elsewhere).
+        empty_counter: (B, N) bool counters with nothing on them.
+    """
+
+    pos: np.ndarray
+    facing: np.ndarray
+    held: np.ndarray
+    partner_pos: np.ndarray
+    partner_held: np.ndarray
+    pot_onions: np.ndarray
+    pot_time: np.ndarray
+    pot_ready: np.ndarray
+    counter_item: np.ndarray
+    empty_counter: np.ndarray
+
+    @property
+    def pot_cooking(self) -> np.ndarray:
+        """(B, P) bool: pots that are cooking or full (will be ready without more onions)."""
+        return (self.pot_time > 0) | (self.pot_onions >= ONIONS_PER_SOUP)
+
+
+def _held_item(cell_channels: np.ndarray) -> np.ndarray:
+    """(B, 26) channels of a player's cell -> (B,) int64 `Item` it holds."""
+    return (
+        cell_channels[:, _ONION] * _ONION_ITEM
+        + cell_channels[:, _PLATE] * _PLATE_ITEM
+        + cell_channels[:, _SOUP] * _SOUP_ITEM
+    ).astype(np.int64)
+
+
+def decode(obs: np.ndarray, layout: Layout) -> Scene:
+    """Read positions, facing, held items, pots and counter items from one seat's observation.
+
+    Args:
+        obs: (B, H, W, 26) uint8 observations of one seat (own layers first).
+        layout: the kitchen (static tiles only; everything that changes comes from `obs`).
+
+    Returns:
+        The decoded `Scene`.
+    """
+    t = chef_tables(layout)
+    n = obs.shape[0]
+    o = obs.reshape(n, layout.n_cells, N_CHANNELS)
+    games = np.arange(n)
+    pos = o[:, :, _SELF].argmax(axis=1)
+    partner_pos = o[:, :, _OTHER].argmax(axis=1)
+    mine, theirs = o[games, pos], o[games, partner_pos]
+    pots = o[:, t.pots]
+    item = (
+        o[:, :, _ONION] * _ONION_ITEM + o[:, :, _PLATE] * _PLATE_ITEM + o[:, :, _SOUP] * _SOUP_ITEM
+    )
+    return Scene(
+        pos=pos,
+        facing=mine[:, _SELF_FACING : _SELF_FACING + 4].argmax(axis=1),
+        held=_held_item(mine),
+        partner_pos=partner_pos,
+        partner_held=_held_item(theirs),
+        pot_onions=pots[:, :, _POT_ONIONS].astype(np.int64),
+        pot_time=pots[:, :, _COOK_TIME].astype(np.int64),
+        pot_ready=pots[:, :, _SOUP] > 0,
+        counter_item=np.where(t.is_counter, item, 0).astype(np.int64),
+        empty_counter=(o[:, :, _EMPTY_COUNTER] > 0) & t.is_counter,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class ChefTables:
+    """Per-layout tables of the chef, built once (`chef_tables`). N = H * W cells.
+
+    Attributes:
+        kind: (N,) int64 `_Kind` of each cell, counters as empty ones.
+        pot_index: (N,) int64 index of each pot cell in `pots`, -1 elsewhere.
+        steps: (N, N, N) int64: steps[c, s, t] moves from cell s until next to tile t when cell c
+            (the partner's) is blocked; a path through c costs `_THROUGH_PARTNER` more and is used
+            only where no path around exists; UNREACHABLE where t cannot be reached at all.
+        first: (N, N, N) int8: the `Action` that starts that walk (the turn towards t once next to
+            it).
+        free_steps, free_first: (N, N) int64: [s, t] as `steps` and `first` with nobody in the way.
+        facing_delta: (4,) int64 flat offset of the faced cell per `Direction`.
+        near: (N, N) bool: cells at Manhattan distance at most 1.
+        pots: (P,) int64 flat pot cells.
+        is_*: (N,) bool cell kinds; reach_*: (N,) bool: from floor cell s the player can reach at
+            least one tile of that kind.
+    """
+
+    kind: np.ndarray
+    pot_index: np.ndarray
+    steps: np.ndarray
+    first: np.ndarray
+    free_steps: np.ndarray
+    free_first: np.ndarray
+    facing_delta: np.ndarray
+    near: np.ndarray
+    pots: np.ndarray
+    is_floor: np.ndarray
+    is_counter: np.ndarray
+    is_pot: np.ndarray
+    is_onion_pile: np.ndarray
+    is_plate_pile: np.ndarray
+    is_serving: np.ndarray
+    reach_pot: np.ndarray
+    reach_serving: np.ndarray
+
+
+def _bfs(layout: Layout, blocked: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """Shortest walks as in `paths.path_tables`, with one extra floor cell blocked.
+
+    Returns:
+        (steps, first): (N, N) arrays indexed [target, start], like `PathTables`.
+    """
+    w, n = layout.width, layout.n_cells
+    floor = layout.tiles == Tile.FLOOR
+    if blocked is not None:
+        floor = floor.copy()
+        floor[blocked] = False
+    deltas = DIRECTION_XY[:, 1] * w + DIRECTION_XY[:, 0]
+    steps = np.full((n, n), UNREACHABLE, np.int64)
+    first = np.full((n, n), Action.STAY, np.int64)
+
+    def adjacent(a: int, b: int) -> bool:
+        return 0 <= a < n and abs(a % w - b % w) + abs(a // w - b // w) == 1
+
+    for target in np.flatnonzero(layout.tiles != Tile.FLOOR):
+        queue: deque[int] = deque()
+        for d, delta in enumerate(deltas):
+            s = target - delta
+            if adjacent(s, target) and floor[s]:
+                steps[target, s], first[target, s] = 0, d
+                queue.append(s)
+        while queue:
+            s = queue.popleft()
+            for d, delta in enumerate(deltas):
+                prev = s - delta
+                if adjacent(prev, s) and floor[prev] and steps[target, prev] == UNREACHABLE:
+                    steps[target, prev], first[target, prev] = steps[target, s] + 1, d
+                    queue.append(prev)
+    return steps, first
+
+
+@functools.cache
+def chef_tables(layout: Layout) -> ChefTables:
+    """Build (once per layout) the path and cell-kind tables the chef plans with."""
+    free = path_tables(layout)
+    n, w = layout.n_cells, layout.width
+    free_steps = np.asarray(free.steps)
+    steps = np.empty((n, n, n), np.int64)
+    first = np.empty((n, n, n), np.int8)
+    for c in range(n):
+        if layout.tiles[c] != Tile.FLOOR:
+            around_s, around_f = free_steps, np.asarray(free.first_action)
+        else:
+            around_s, around_f = _bfs(layout, blocked=c)
+        through = (around_s >= UNREACHABLE) & (free_steps < UNREACHABLE)
+        s = np.where(through, free_steps + _THROUGH_PARTNER, around_s)
+        f = np.where(through, free.first_action, around_f)
+        steps[c], first[c] = s.T, f.T
+    xy = np.stack([np.arange(n) % w, np.arange(n) // w], axis=1)
+    near = np.abs(xy[:, None] - xy[None]).sum(axis=2) <= 1
+    tiles = layout.tiles
+
+    def kind(tile: Tile) -> np.ndarray:
+        return tiles == tile
+
+    def reach(tile: Tile) -> np.ndarray:
+        return (free_steps[kind(tile)] < UNREACHABLE).any(axis=0)
+
+    pot_index = np.full(n, -1, np.int64)
+    pot_index[layout.cells_of(Tile.POT)] = np.arange(len(layout.cells_of(Tile.POT)))
+    kinds = np.full(n, _Kind.OTHER, np.int64)
+    for tile, k in (
+        (Tile.ONION_PILE, _Kind.ONION_PILE),
+        (Tile.PLATE_PILE, _Kind.PLATE_PILE),
+        (Tile.POT, _Kind.POT),
+        (Tile.SERVING, _Kind.SERVING),
+        (Tile.COUNTER, _Kind.COUNTER),
+    ):
+        kinds[tiles == tile] = k
+    tables = ChefTables(
+        kind=kinds,
+        pot_index=pot_index,
+        steps=steps,
+        first=first,
+        free_steps=np.ascontiguousarray(free_steps.T),
+        free_first=np.ascontiguousarray(np.asarray(free.first_action).T),
+        facing_delta=np.asarray(free.facing_delta),
+        near=near,
+        pots=layout.cells_of(Tile.POT),
+        is_floor=kind(Tile.FLOOR),
+        is_counter=kind(Tile.COUNTER),
+        is_pot=kind(Tile.POT),
+        is_onion_pile=kind(Tile.ONION_PILE),
+        is_plate_pile=kind(Tile.PLATE_PILE),
+        is_serving=kind(Tile.SERVING),
+        reach_pot=reach(Tile.POT),
+        reach_serving=reach(Tile.SERVING),
+    )
+    for a in vars(tables).values():
+        a.setflags(write=False)
+    return tables
+
+
+class ScriptedChef:
+    """A scripted chef for one layout, playing one seat of B games (the `Agent` protocol).
+
+    Args:
+        layout: the kitchen (a name, path or `Layout`); the chef's tables are built for it.
+        config: bias parameters; the default is the full, anticipating chef.
+    """
+
+    def __init__(self, layout: str | Layout, config: ChefConfig | None = None) -> None:
+        self.layout = get_layout(layout)
+        self.config = config or ChefConfig()
+        self.tables = chef_tables(self.layout)
+        self.reset(1, 0)
+
+    def reset(self, n_games: int, seed: int) -> None:
+        """New episodes in n_games games; the seed drives sidesteps, idling and scattering."""
+        n = int(n_games)
+        self._rng = np.random.default_rng(seed)
+        self._last_pos = np.full(n, -1, np.int64)
+        self._last_dest = np.full(n, -1, np.int64)  # floor cell the last move aimed at, or -1
+        self._blocked = np.zeros(n, np.int64)
+        self._detour = np.zeros(n, np.int64)  # steps left planning around the partner
+        self._avoid = np.ones(n, bool)
+        self._held_up = np.zeros(n, bool)
+        self._held_up_for = np.zeros(n, np.int64)
+        self._pressed = np.full(n, -1, np.int64)  # target of an interaction not yet seen to work
+        self._press_left = np.zeros(n, np.int64)
+        self._partner_seen_pos = np.full(n, -1, np.int64)  # partner's cell last step
+        self._partner_seen_held = np.full(n, -1, np.int64)  # and what it held
+        self._partner_still = np.zeros(n, np.int64)  # steps the partner has not changed
+        self._partner_holding = np.zeros(n, np.int64)  # steps it has held its current item
+        self._spots = self._rng.random((n, self.layout.n_cells))  # counter choice of scatterers
+        self._held = np.zeros(n, np.int64)
+        self._rows = np.arange(n)[:, None]
+        # Own actions not yet visible in a late observation (the first ones: stays).
+        self._history = np.full((n, self.config.latency), _STAY, np.int64)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """(B, H, W, 26) uint8 observations of this seat -> (B,) int64 actions."""
+        seen = decode(obs, self.layout)
+        n = seen.pos.shape[0]
+        if self._last_pos.shape[0] != n:
+            self.reset(n, int(self._rng.integers(1 << 31)))
+        latency = self.config.latency
+        scene = self._dead_reckon(seen) if latency else seen
+        target, has_task = self._choose_targets(scene)
+        action = self._walk(scene, target)
+        action = self._unstick(scene, seen, action, has_task)
+        if latency:
+            action = self._no_double_press(scene, action, target)
+        # The move the next observation will show the outcome of: for a chef seeing late, the
+        # oldest one not yet seen.
+        applied = self._history[:, 0] if latency else action
+        self._remember(seen, applied)
+        if latency:
+            self._history = np.concatenate([self._history[:, 1:], action[:, None]], axis=1)
+        return action
+
+    def _dead_reckon(self, scene: Scene) -> Scene:
+        """Where a chef that sees `latency` steps late is now: its observed cell and facing
+        moved on by the actions it took since (ignoring collisions, which later observations
+        correct), as a person predicts their own position from what they did."""
+        t = self.tables
+        pos, facing = scene.pos, scene.facing
+        for k in range(self._history.shape[1]):
+            action = self._history[:, k]
+            moves = action < 4
+            ahead = pos + t.facing_delta[np.minimum(action, 3)]
+            pos = np.where(moves & t.is_floor[ahead] & (ahead != scene.partner_pos), ahead, pos)
+            facing = np.where(moves, action, facing)
+        return replace(scene, pos=pos, facing=facing)
+
+    # --- sub-task choice -------------------------------------------------------------------
+
+    def _partner_active(self, scene: Scene) -> np.ndarray:
+        """(B,) bool: the partner moved or changed what it holds within `_ACTIVE_WINDOW` steps
+        (and update how long it has held its item)."""
+        same_item = scene.partner_held == self._partner_seen_held
+        changed = ~same_item | (scene.partner_pos != self._partner_seen_pos)
+        self._partner_still = np.where(changed, 0, self._partner_still + 1)
+        self._partner_holding = np.where(same_item, self._partner_holding + 1, 0)
+        self._partner_seen_pos, self._partner_seen_held = scene.partner_pos, scene.partner_held
+        return self._partner_still < _ACTIVE_WINDOW
+
+    def _choose_targets(self, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+        """Pick each game's target tile.
+
+        Returns:
+            (target, has_task): (B,) int64 flat target cell and (B,) bool whether a sub-task was
+            found (False: the target is meaningless and the chef idles or wanders).
+        """
+        t, cfg = self.tables, self.config
+        pref = cfg.preference
+        me, partner = scene.pos, scene.partner_pos
+        held, partner_held = scene.held, scene.partner_held
+        n = len(me)
+        rows = self._rows
+        active = self._partner_active(scene)
+        # Two players walking opposite ways through a corridor would both reroute forever, so
+        # only one gives way: the one carrying the less advanced item (ties: the higher cell
+        # index). The other walks straight unless the partner seems inactive or just blocked it.
+        right_of_way = (held > partner_held) | ((held == partner_held) & (me < partner))
+        self._avoid = ~right_of_way | ~active | (self._detour > 0)
+        steps = np.where(self._avoid[:, None], t.steps[partner, me], t.free_steps[me])  # (B, N)
+        reachable = steps < UNREACHABLE
+
+        cooking, ready = scene.pot_cooking, scene.pot_ready
+        accepts = ~cooking & ~ready  # (B, P): pots still taking onions
+        serves = cooking | ready  # (B, P): pots a plate can wait at
+        missing = np.where(accepts, ONIONS_PER_SOUP - scene.pot_onions, 0)
+        if cfg.anticipate:
+            # What an active partner carries counts as on its way (unless carried for long).
+            delivering = active & (self._partner_holding < _CARRY_WINDOW)
+            partner_onion = delivering & (partner_held == _ONION_ITEM)
+            partner_plate = delivering & (partner_held == _PLATE_ITEM)
+        else:
+            partner_onion = partner_plate = np.zeros(n, bool)
+        # A pot the partner's onion completes will need a plate too.
+        soon = accepts & (missing == 1) & partner_onion[:, None]
+
+        # Which kinds of cell each game wants to interact with: (B, N_KINDS) by `_Kind`.
+        empty = held == _NOTHING
+        kinds = np.zeros((n, _N_KINDS), bool)
+        does_onions = pref in (Preference.ALL, Preference.ONION_ONLY)
+        does_plates = pref in (Preference.ALL, Preference.DISH_ONLY)
+        items = scene.counter_item
+        if empty.any():
+            i_use_pots = t.reach_pot[me]
+            someone_uses_pots = i_use_pots | t.reach_pot[partner]
+            # Items on counters already meet the demand only where whoever fills the pots
+            # (this player, or the partner it supplies) can pick them up.
+            user_reaches = t.free_steps[np.where(i_use_pots, me, partner)] < UNREACHABLE
+            if does_onions:
+                onion_need = missing.sum(axis=1) - partner_onion
+                on_counters = ((items == _ONION_ITEM) & user_reaches).sum(axis=1)
+                kinds[:, _Kind.ONION_PILE] = someone_uses_pots & (onion_need - on_counters > 0)
+                kinds[:, _Kind.COUNTER_ONION] = i_use_pots & (onion_need > 0)
+            elif pref == Preference.PUT_ONION_EVERYWHERE:
+                kinds[:, _Kind.ONION_PILE] = True
+            if does_plates:
+                plate_need = (serves | soon).sum(axis=1) - partner_plate
+                on_counters = ((items == _PLATE_ITEM) & user_reaches).sum(axis=1)
+                kinds[:, _Kind.PLATE_PILE] = someone_uses_pots & (plate_need - on_counters > 0)
+                kinds[:, _Kind.COUNTER_PLATE] = i_use_pots & (plate_need > 0)
+                kinds[:, _Kind.COUNTER_SOUP] = t.reach_serving[me]
+            elif pref == Preference.PUT_DISH_EVERYWHERE:
+                kinds[:, _Kind.PLATE_PILE] = True
+            kinds &= empty[:, None]
+        holds_onion = (held == _ONION_ITEM) if does_onions else np.zeros(n, bool)
+        holds_plate = (held == _PLATE_ITEM) if does_plates else np.zeros(n, bool)
+        if does_plates:
+            kinds[:, _Kind.SERVING] = held == _SOUP_ITEM
+        scatter_item = _SCATTERED.get(pref)
+        if scatter_item is not None:
+            scatters = held == scatter_item
+            kinds[:, _Kind.COUNTER] = scatters
+        code = t.kind + items  # (B, N) `_Kind` of each cell (counters by what lies on them)
+        want = kinds[rows, code]
+        extra = np.zeros(want.shape, np.int64)
+        if does_plates and empty.any():
+            # Fetch a plate early enough to meet the soup, but not so early that a pot waits
+            # for onions meanwhile: delay plate fetches by the soonest soup's cooking time.
+            cook_left = np.where(ready, 0, np.where(cooking, scene.pot_time, 99)).min(axis=1)
+            delay = np.zeros((n, _N_KINDS), np.int64)
+            delay[:, _Kind.PLATE_PILE] = delay[:, _Kind.COUNTER_PLATE] = np.minimum(
+                np.maximum(cook_left - _PLATE_LEAD, 0), 20
+            )
+            extra = delay[rows, code]
+        if scatter_item is not None:
+            # Scatterers put their item on a random free counter, not the nearest one.
+            # (A counter behind the partner keeps its detour cost, so a blocked one is let go.)
+            random_cost = (self._spots * 200).astype(np.int64) + np.where(
+                steps >= _THROUGH_PARTNER, _THROUGH_PARTNER, 0
+            )
+            extra += np.where(scatters[:, None], random_cost - steps, 0)
+
+        # Pots: an onion goes to the fullest pot still taking onions (so one soup starts
+        # cooking sooner); a plate waits at the pot that will be ready first (cost: the later
+        # of arriving and the soup being done).
+        pot_steps = steps[:, t.pots]
+        want[:, t.pots] = (holds_onion[:, None] & accepts) | (holds_plate[:, None] & serves)
+        extra[:, t.pots] = np.where(
+            holds_onion[:, None],
+            -2 * scene.pot_onions,
+            np.maximum(np.where(ready, 0, scene.pot_time) - pot_steps, 0),
+        )
+        # A plate for a pot the partner is about to fill waits where it is: walking up to the
+        # pot could block the only cell the partner's onion must pass.
+        waits = holds_plate & soon.any(axis=1) & ~serves.any(axis=1)
+
+        want &= reachable
+        if cfg.horizon is not None:
+            # A myopic chef carrying an item whose use lies out of sight wanders with it; it
+            # does not put it down (it would pick it up again at once).
+            has_use = want.any(axis=1)
+            want &= steps <= cfg.horizon
+        cost = np.where(want, steps + extra, _NO_TASK)
+        target = cost.argmin(axis=1)
+        best_cost = cost[rows[:, 0], target]
+        has_task = best_cost < _NO_TASK
+        # The partner stands on the only way to the best task: better to give it a few steps to
+        # pass than to walk up to it and both wait; then walk up, so an idle partner makes way.
+        held_up = has_task & (best_cost >= _THROUGH_PARTNER)
+        self._held_up_for = np.where(held_up, self._held_up_for + 1, 0)
+        self._held_up = held_up & (self._held_up_for <= _GIVE_WAY_STEPS)
+
+        # An item with no use now goes on a counter: one the partner can reach when its use lies
+        # out of this player's reach (a hand-off), else the nearest one, keeping shared counters
+        # free for hand-offs.
+        put_down = ~empty & ~has_task & ~waits
+        if cfg.horizon is not None:
+            put_down &= ~has_use
+        if put_down.any():
+            games = np.flatnonzero(put_down)
+            h, c_steps = held[games], steps[games]
+            use_reachable = np.where(
+                h == _SOUP_ITEM, t.reach_serving[me[games]], t.reach_pot[me[games]]
+            )
+            partner_steps = t.free_steps[partner[games]]
+            partner_reaches = partner_steps < UNREACHABLE
+            ok = scene.empty_counter[games] & reachable[games]
+            if cfg.horizon is not None:
+                ok &= c_steps <= cfg.horizon
+            handoff = ~use_reachable[:, None]
+            ok &= ~handoff | partner_reaches
+            drop_cost = np.where(handoff, c_steps + partner_steps, c_steps + 3 * partner_reaches)
+            drop_cost = np.where(ok, drop_cost, _NO_TASK)
+            best = drop_cost.argmin(axis=1)
+            target[games] = best
+            has_task[games] = drop_cost[np.arange(len(games)), best] < _NO_TASK
+        return target, has_task
+
+    # --- walking ---------------------------------------------------------------------------
+
+    def _walk(self, scene: Scene, target: np.ndarray) -> np.ndarray:
+        """(B,) the next action towards each target: a move, a turn, or INTERACT when facing it."""
+        t = self.tables
+        me = scene.pos
+        avoid = self._avoid
+        first = np.where(avoid, t.first[scene.partner_pos, me, target], t.free_first[me, target])
+        next_to = (
+            np.where(avoid, t.steps[scene.partner_pos, me, target], t.free_steps[me, target]) == 0
+        )
+        facing_it = next_to & (me + t.facing_delta[scene.facing] == target)
+        return np.where(facing_it, _INTERACT, first)
+
+    def _unstick(
+        self, scene: Scene, seen: Scene, action: np.ndarray, has_task: np.ndarray
+    ) -> np.ndarray:
+        """Replace actions where the chef has nothing to do or has been blocked too long.
+
+        `scene` is where the chef believes it is now, `seen` what the observation shows; a move
+        was blocked when the observation shows the chef where it was before it.
+        """
+        t, n = self.tables, len(action)
+        blocked = (
+            (self._last_dest >= 0)
+            & (seen.pos == self._last_pos)
+            & t.near[seen.partner_pos, np.maximum(self._last_dest, 0)]
+        )
+        # Count blocked moves until a move gets through: turns and waits in between (a chef
+        # that believes it moved turns next) do not reset the count.
+        moved = seen.pos != self._last_pos
+        self._blocked = np.where(blocked, self._blocked + 1, np.where(moved, 0, self._blocked))
+        sidestep = self._blocked >= self.config.patience
+        idle = ~has_task | self._held_up
+        if idle.any() or sidestep.any():  # draw random numbers only when some game needs them
+            random_move = _MOVES[self._rng.integers(0, 4, size=n)]
+            if self.config.horizon is None:
+                # Idle: stay, but step aside now and then when the partner is next to us, since
+                # we may stand on the one cell it needs.
+                in_the_way = t.near[scene.partner_pos, scene.pos] & (self._rng.random(n) < 0.5)
+                idle_action = np.where(in_the_way, random_move, _STAY)
+            else:
+                idle_action = random_move  # a myopic chef with nothing in sight wanders
+            action = np.where(idle, idle_action, action)
+            action = np.where(sidestep, random_move, action)
+            self._blocked = np.where(sidestep, 0, self._blocked)
+        self._detour = np.where(blocked, _DETOUR_STEPS, np.maximum(self._detour - 1, 0))
+        return action
+
+    def _no_double_press(self, scene: Scene, action: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """Do not repeat an interaction within `latency` steps, before its effect can show.
+
+        A chef that sees the world late still sees its old hands after a pick-up or put-down;
+        pressing again would undo the first press. Only waiting with a plate at a cooking pot
+        repeats an interaction on purpose.
+        """
+        t = self.tables
+        shown = (scene.held != self._held) | (self._press_left <= 0)
+        self._pressed = np.where(shown, -1, self._pressed)
+        pressing = action == _INTERACT
+        action = np.where(pressing & (target == self._pressed), _STAY, action)
+        pot = t.pot_index[target]
+        waiting = (
+            (scene.held == _PLATE_ITEM)
+            & (pot >= 0)
+            & ~scene.pot_ready[self._rows[:, 0], np.maximum(pot, 0)]
+        )
+        press = (action == _INTERACT) & ~waiting
+        self._pressed = np.where(press, target, self._pressed)
+        self._press_left = np.where(press, self.config.latency, self._press_left - 1)
+        return action
+
+    def _remember(self, seen: Scene, action: np.ndarray) -> None:
+        """Keep what the next step compares with: the observed cell and the move made from it."""
+        t = self.tables
+        is_move = action < 4
+        dest = seen.pos + t.facing_delta[np.minimum(action, 3)]
+        self._last_dest = np.where(is_move & t.is_floor[dest], dest, -1)
+        self._last_pos = seen.pos
+        # Scatterers draw a fresh counter preference each time they pick something up.
+        picked = (seen.held != _NOTHING) & (self._held == _NOTHING)
+        if picked.any():
+            self._spots[picked] = self._rng.random((int(picked.sum()), self.layout.n_cells))
+        self._held = seen.held

@@ -1,0 +1,225 @@
+"""What `ahtbench evaluate` accepts as a submission, and how one becomes an `Agent`.
+
+Two kinds of submission:
+
+* a Python file (``my_agent.py``) that defines ``make_agent(layout: str) -> Agent``, or else
+  exactly one class following the `Agent` protocol (``reset`` and ``act``) whose constructor takes
+  no argument or the layout name;
+* a policy checkpoint ``NAME.pt`` with its manifest ``NAME.json`` (see `ahtbench.nets`), played by
+  `ahtbench.nets.PolicyAgent` on the layout it was trained for.
+
+`inspect_submission` checks a path without running any of its code (the evaluator process never
+imports a submission); `load_factory` runs it and is called only inside the sandbox process.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import inspect
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
+
+from ahtbench.agent import Agent
+from ahtbench.errors import UserError
+
+PYTHON_SUFFIX = ".py"
+CHECKPOINT_SUFFIX = ".pt"
+EXAMPLES_HINT = "see agents/examples/"
+MAX_MESSAGE = 400
+
+
+class SubmissionError(UserError):
+    """A submission that cannot be evaluated: what went wrong, in one line."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(one_line(message))
+
+
+def one_line(text: str, limit: int = MAX_MESSAGE) -> str:
+    """Collapse whitespace (newlines included) and cut to `limit` characters."""
+    text = " ".join(str(text).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+@dataclass(frozen=True)
+class Submission:
+    """A checked submission path; nothing in it has run.
+
+    Attributes:
+        path: absolute path of the .py file or .pt checkpoint.
+        kind: "python" or "checkpoint".
+        sha256: hex digest of the file (for a checkpoint: of the .pt and its manifest together).
+        layouts: the only layouts it can play (a checkpoint's), or None for any layout.
+    """
+
+    path: Path
+    kind: str
+    sha256: str
+    layouts: tuple[str, ...] | None = None
+
+    @property
+    def default_name(self) -> str:
+        return self.path.stem
+
+    def describe(self) -> str:
+        kind = "agent file" if self.kind == "python" else "checkpoint"
+        return f"{kind} {self.path.name}"
+
+
+def inspect_submission(path: str | Path) -> Submission:
+    """Check that `path` is a submission ahtbench can evaluate, without running its code.
+
+    Raises:
+        SubmissionError: missing path, a directory, an unsupported extension, a Python syntax
+            error, or a checkpoint whose manifest is missing, malformed or does not match.
+    """
+    p = Path(path).expanduser()
+    if not p.exists():
+        raise SubmissionError(
+            f"submission {path} does not exist; pass an agent .py file or a "
+            f"checkpoint .pt ({EXAMPLES_HINT})"
+        )
+    if p.is_dir():
+        raise SubmissionError(
+            f"submission {path} is a directory; pass the agent .py file or "
+            f"checkpoint .pt inside it ({EXAMPLES_HINT})"
+        )
+    p = p.resolve()
+    if p.suffix == PYTHON_SUFFIX:
+        source = p.read_bytes()
+        try:
+            compile(source, str(p), "exec", dont_inherit=True)
+        except SyntaxError as err:
+            if err.lineno is None:  # e.g. null bytes: not text Python can read at all
+                raise SubmissionError(
+                    f"agent file {p.name} is not Python source: {err.msg}"
+                ) from None
+            raise SubmissionError(
+                f"agent file {p.name} has a syntax error at line {err.lineno}: {err.msg}"
+            ) from None
+        except ValueError as err:
+            raise SubmissionError(f"agent file {p.name} is not Python source: {err}") from None
+        return Submission(p, "python", hashlib.sha256(source).hexdigest())
+    if p.suffix == CHECKPOINT_SUFFIX:
+        from ahtbench.nets import CheckpointError, manifest_path, read_manifest  # imports torch
+
+        try:
+            manifest = read_manifest(p)
+        except CheckpointError as err:
+            raise SubmissionError(str(err)) from None
+        digest = hashlib.sha256(p.read_bytes() + manifest_path(p).read_bytes()).hexdigest()
+        return Submission(p, "checkpoint", digest, layouts=(manifest.layout,))
+    if p.suffix == ".json" and p.with_suffix(CHECKPOINT_SUFFIX).is_file():
+        raise SubmissionError(
+            f"{p.name} is a checkpoint manifest; pass the checkpoint "
+            f"{p.with_suffix(CHECKPOINT_SUFFIX).name} itself"
+        )
+    raise SubmissionError(
+        f"submission {p.name} has extension {p.suffix or '(none)'!r}; expected an agent .py file "
+        f"or a checkpoint .pt ({EXAMPLES_HINT})"
+    )
+
+
+def load_module(path: Path) -> ModuleType:
+    """Import an agent file as a fresh module (its folder goes on sys.path for its own imports)."""
+    name = f"ahtbench_submission_{hashlib.sha256(str(path).encode()).hexdigest()[:10]}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:
+        raise SubmissionError(f"agent file {path.name} cannot be imported")
+    module = importlib.util.module_from_spec(spec)
+    sys.path.insert(0, str(path.parent))
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def find_factory(module: ModuleType, filename: str) -> Callable[[str], object]:
+    """The `make_agent(layout)` of an agent module, or a factory for its one Agent class.
+
+    Raises:
+        SubmissionError: no make_agent and no Agent class, several Agent classes, a make_agent
+            that is not callable, or a class whose constructor needs other arguments.
+    """
+    make = getattr(module, "make_agent", None)
+    if make is not None:
+        if not callable(make):
+            raise SubmissionError(
+                f"agent file {filename}: make_agent is a "
+                f"{type(make).__name__}, not a function of the layout name"
+            )
+        return make
+    classes = [
+        obj
+        for obj in vars(module).values()
+        if inspect.isclass(obj)
+        and obj.__module__ == module.__name__
+        and callable(getattr(obj, "reset", None))
+        and callable(getattr(obj, "act", None))
+    ]
+    if not classes:
+        raise SubmissionError(
+            f"agent file {filename} defines no make_agent(layout) and no Agent "
+            f"class (with reset and act methods); {EXAMPLES_HINT}"
+        )
+    if len(classes) > 1:
+        names = ", ".join(sorted(c.__name__ for c in classes))
+        raise SubmissionError(
+            f"agent file {filename} defines {len(classes)} Agent classes "
+            f"({names}); define make_agent(layout) to say which one to play"
+        )
+    cls = classes[0]
+    params = [
+        p
+        for p in inspect.signature(cls).parameters.values()
+        if p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
+    ]
+    if len(params) > 1:
+        raise SubmissionError(
+            f"agent file {filename}: {cls.__name__}() needs arguments "
+            f"{[p.name for p in params]}; its constructor may take only the "
+            "layout name, or define make_agent(layout)"
+        )
+    if params:
+        return cls
+    accepts_layout = any(
+        p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD, p.VAR_POSITIONAL)
+        for p in inspect.signature(cls).parameters.values()
+    )
+    return cls if accepts_layout else (lambda layout: cls())
+
+
+def check_agent(agent: object, filename: str) -> Agent:
+    """Raise SubmissionError unless `agent` has callable reset and act methods."""
+    missing = [m for m in ("reset", "act") if not callable(getattr(agent, m, None))]
+    if missing:
+        raise SubmissionError(
+            f"agent file {filename}: make_agent returned a "
+            f"{type(agent).__name__}, which has no {' or '.join(missing)} method"
+        )
+    return agent  # type: ignore[return-value]
+
+
+def load_factory(submission: Submission) -> Callable[[str], Agent]:
+    """Import the submission (sandbox process only) and return layout -> checked Agent.
+
+    Exceptions raised by the submission's own code propagate unchanged; the sandbox reports them.
+    """
+    if submission.kind == "checkpoint":
+
+        def from_checkpoint(layout: str) -> Agent:
+            from ahtbench.nets import PolicyAgent
+
+            if submission.layouts and layout not in submission.layouts:
+                raise SubmissionError(
+                    f"checkpoint {submission.path.name} was trained for "
+                    f"{submission.layouts[0]}, not {layout}"
+                )
+            return PolicyAgent.from_checkpoint(submission.path)
+
+        return from_checkpoint
+    make = find_factory(load_module(submission.path), submission.path.name)
+    return lambda layout: check_agent(make(layout), submission.path.name)

@@ -1,0 +1,380 @@
+"""The reference entries and how `ahtbench train-reference` rebuilds them.
+
+Entries (all trained by `ppo.train` with the default config):
+    sp          SP: one self-play agent (training seed 0).
+    br8/16/32   BR(N): best response to the self-play agents of training seeds 0..N-1.
+    br-hspeed   BR(H_speed): best response to self-play agent 0 slowed by a speed prior: in each
+                game it acts with probability p drawn from SPEEDS (the seed paper used p = 1 and
+                p = 0 from a single SP model; the intermediate speeds are ours).
+    br-hgamma   BR(H_gamma): best response to self-play agents trained with low discount factors
+                LOW_GAMMAS (the time-discounting prior the seed paper left for future work).
+
+Self-play agents are registered as train-visible partners (`sp-s<seed>/<layout>-v1`) and best
+responses load them through `partners.load_for_training`, the loader that refuses held-out ids.
+Held-out self-play partners are trained from seeds in HELD_OUT_SP_SEEDS, which no training
+population uses, and registered held out. The specs of all self-play partners are kept in
+`partners/self-play.json`, which `partners.py` reads.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import subprocess
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from types import MappingProxyType
+
+import torch
+
+from ahtbench import __version__, nets
+from ahtbench.errors import UserError
+from ahtbench.partners import REPO_ROOT, SELF_PLAY_INDEX, PartnerRegistry, spec_from_dict
+from ahtbench.train.ppo import PartnerPool, PPOConfig, config_dict, save_curve, train
+
+HELD_OUT_SP_SEEDS = (1000, 1001)
+LOW_GAMMA_SEEDS = (100, 101, 102)
+LOW_GAMMAS = (0.9, 0.95, 0.97)
+SPEEDS = (0.0, 0.25, 0.5, 0.75, 1.0)
+
+
+@dataclass(frozen=True)
+class Budget:
+    """Environment steps per agent and the rollout size for one budget."""
+
+    name: str
+    sp_steps: int
+    br_steps: int
+    games: int = 64
+    rollout_steps: int = 128
+
+
+BUDGETS = MappingProxyType(
+    {
+        "smoke": Budget(
+            "smoke", sp_steps=4 * 32 * 16, br_steps=4 * 32 * 16, games=32, rollout_steps=16
+        ),
+        "standard": Budget("standard", sp_steps=2_000_000, br_steps=3_000_000),
+        "full": Budget("full", sp_steps=5_000_000, br_steps=10_000_000),
+    }
+)
+
+
+@dataclass(frozen=True)
+class Entry:
+    """A reference entry: a best response to these train-visible self-play seeds (none: it is
+    the self-play agent of seed 0), acting at these speeds."""
+
+    key: str
+    label: str
+    partner_seeds: tuple[int, ...] = ()
+    speeds: tuple[float, ...] = (1.0,)
+
+    @property
+    def is_best_response(self) -> bool:
+        return bool(self.partner_seeds)
+
+
+ENTRIES = MappingProxyType(
+    {
+        "sp": Entry("sp", "SP"),
+        "br8": Entry("br8", "BR(8)", tuple(range(8))),
+        "br16": Entry("br16", "BR(16)", tuple(range(16))),
+        "br32": Entry("br32", "BR(32)", tuple(range(32))),
+        "br-hspeed": Entry("br-hspeed", "BR(H_speed)", (0,), SPEEDS),
+        "br-hgamma": Entry("br-hgamma", "BR(H_gamma)", LOW_GAMMA_SEEDS),
+    }
+)
+
+
+def sp_partner_id(seed: int, layout: str) -> str:
+    return f"sp-s{seed}/{layout}-v1"
+
+
+def policy_partner(layout: str, checkpoint: str) -> nets.PolicyAgent:
+    """Partner factory for checkpoints of our trainers (registered by `register_self_play`)."""
+    path = Path(checkpoint)
+    return nets.PolicyAgent.from_checkpoint(path if path.is_absolute() else REPO_ROOT / path)
+
+
+def _gamma_of(seed: int) -> float:
+    return LOW_GAMMAS[LOW_GAMMA_SEEDS.index(seed)] if seed in LOW_GAMMA_SEEDS else 0.99
+
+
+def _git_revision() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=REPO_ROOT,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _relative(path: Path) -> str:
+    try:
+        return str(path.resolve().relative_to(REPO_ROOT))
+    except ValueError:
+        return str(path.resolve())
+
+
+def _save(
+    path: Path,
+    model: nets.ActorCritic,
+    layout: str,
+    config: PPOConfig,
+    seed: int,
+    env_steps: int,
+    seconds: float,
+    curve: list[dict],
+    extra: dict,
+) -> nets.Manifest:
+    manifest = nets.save_policy(
+        path,
+        model,
+        layout=layout,
+        seed=seed,
+        steps=env_steps,
+        trainer="ppo",
+        extra={
+            "config": config_dict(config),
+            "wall_time_s": round(seconds, 1),
+            "git_revision": _git_revision(),
+            "ahtbench_version": __version__,
+            "machine": f"{platform.machine()} {torch.get_num_threads()} torch threads",
+            **extra,
+        },
+    )
+    save_curve(path.with_suffix(".csv"), curve)
+    return manifest
+
+
+def train_self_play(
+    layout: str,
+    seeds: Sequence[int],
+    budget: Budget,
+    out_dir: Path,
+    held_out: bool = False,
+    progress: Callable[[dict], None] | None = None,
+) -> dict:
+    """Train the missing self-play agents of `seeds` as one population; returns their specs
+    (dicts for the self-play index) by partner id. Existing checkpoints are kept."""
+    if not held_out and set(seeds) & set(HELD_OUT_SP_SEEDS):
+        raise UserError(
+            f"seeds {sorted(set(seeds) & set(HELD_OUT_SP_SEEDS))} are reserved for "
+            "held-out self-play partners"
+        )
+    paths = {s: out_dir / f"sp-s{s}.pt" for s in seeds}
+    missing = [s for s in seeds if not paths[s].is_file()]
+    config = PPOConfig(
+        layout=layout,
+        env_steps=budget.sp_steps,
+        games=budget.games,
+        rollout_steps=budget.rollout_steps,
+    )
+    if missing:
+        start = time.perf_counter()
+        result = train(
+            config,
+            members=len(missing),
+            gammas=[_gamma_of(s) for s in missing],
+            seeds=missing,
+            on_update=progress,
+        )
+        seconds = time.perf_counter() - start
+        for i, s in enumerate(missing):
+            _save(
+                paths[s],
+                result.net.member(i),
+                layout,
+                replace(config, gamma=_gamma_of(s)),
+                s,
+                result.env_steps,
+                seconds / len(missing),
+                result.curve,
+                {"population": missing, "budget": budget.name},
+            )
+    specs = {}
+    for s in seeds:
+        manifest = nets.read_manifest(paths[s])
+        specs[sp_partner_id(s, layout)] = {
+            "id": sp_partner_id(s, layout),
+            "category": "self-play",
+            "split": "held-out" if held_out else "train-visible",
+            "layout": layout,
+            "factory": "ahtbench.train.reference:policy_partner",
+            "params": {"checkpoint": _relative(paths[s])},
+            "asset": _relative(paths[s]),
+            "sha256": manifest.sha256,
+            "description": f"PPO self-play, seed {s}, gamma {_gamma_of(s)}, {budget.name} budget",
+        }
+    return specs
+
+
+def train_best_response(
+    layout: str,
+    entry: Entry,
+    budget: Budget,
+    path: Path,
+    registry,
+    progress: Callable[[dict], None] | None = None,
+) -> nets.Manifest:
+    """Train one best-response entry against its partners, loaded by id through the training
+    loader (which refuses held-out partners)."""
+    ids = [sp_partner_id(s, layout) for s in entry.partner_seeds]
+    pool = PartnerPool(
+        [registry.load_for_training(i).model for i in ids], layout, entry.speeds, ids
+    )
+    games = max(budget.games, len(ids)) // len(ids) * len(ids)
+    config = PPOConfig(
+        layout=layout,
+        env_steps=budget.br_steps,
+        games=games,
+        rollout_steps=budget.rollout_steps,
+        seed=1,
+    )
+    start = time.perf_counter()
+    result = train(config, partners=pool, on_update=progress)
+    return _save(
+        path,
+        result.net.member(0),
+        layout,
+        config,
+        config.seed,
+        result.env_steps,
+        time.perf_counter() - start,
+        result.curve,
+        {
+            "entry": entry.key,
+            "label": entry.label,
+            "partners": ids,
+            "speeds": list(entry.speeds),
+            "budget": budget.name,
+        },
+    )
+
+
+def read_index(path: Path = SELF_PLAY_INDEX) -> dict[str, dict]:
+    if not path.is_file():
+        return {}
+    return {d["id"]: d for d in json.loads(path.read_text())}
+
+
+def write_index(specs: dict[str, dict], path: Path = SELF_PLAY_INDEX) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(sorted(specs.values(), key=lambda d: d["id"]), indent=1) + "\n")
+
+
+def train_reference(
+    layouts: Sequence[str],
+    entry_keys: Sequence[str],
+    budget: Budget,
+    out_root: Path,
+    held_out_dir: Path | None = None,
+    index_path: Path = SELF_PLAY_INDEX,
+    progress: Callable[[str, int, dict], None] | None = None,
+) -> list[dict]:
+    """Train what the entries need on each layout and write their checkpoints.
+
+    Per layout: the self-play population that the entries need (one batched run; existing
+    checkpoints are reused) under `out_root/<layout>/population/`, then each entry as
+    `out_root/<layout>/<key>.pt` (+ .json manifest, .csv learning curve); an entry whose
+    checkpoint exists is kept, so an interrupted run resumes. With `held_out_dir`, also the
+    held-out self-play partners, registered in `index_path`.
+
+    Args:
+        progress: called as progress(task, total_env_steps, curve_row) after every update.
+
+    Returns:
+        one summary row per entry: layout, entry, label, path, env steps, wall time.
+    """
+    unknown = [k for k in entry_keys if k not in ENTRIES]
+    if unknown:
+        raise UserError(f"unknown entry {unknown[0]!r}: choose from {', '.join(ENTRIES)}")
+    rows = []
+    for layout in layouts:
+        out = out_root / layout
+        entries = [ENTRIES[k] for k in entry_keys]
+        seeds = sorted({s for e in entries for s in (e.partner_seeds or (0,))})
+        task = f"{layout}: self-play population ({len(seeds)} agents)"
+        specs = train_self_play(
+            layout,
+            seeds,
+            budget,
+            out / "population",
+            progress=_bind(progress, task, budget.sp_steps),
+        )
+        registry = PartnerRegistry()
+        for d in specs.values():
+            registry.register(spec_from_dict(d))
+        for entry in entries:
+            path = out / f"{entry.key}.pt"
+            if not path.is_file():
+                if entry.is_best_response:
+                    train_best_response(
+                        layout,
+                        entry,
+                        budget,
+                        path,
+                        registry,
+                        _bind(progress, f"{layout}: {entry.label}", budget.br_steps),
+                    )
+                else:
+                    source = out / "population" / "sp-s0.pt"
+                    model, manifest = nets.load_policy(source)
+                    nets.save_policy(
+                        path,
+                        model,
+                        layout=layout,
+                        seed=manifest.seed,
+                        steps=manifest.steps,
+                        trainer="ppo",
+                        extra={
+                            **manifest.extra,
+                            "entry": entry.key,
+                            "label": entry.label,
+                            "copied_from": _relative(source),
+                        },
+                    )
+                    save_curve(path.with_suffix(".csv"), _read_curve(source.with_suffix(".csv")))
+            manifest = nets.read_manifest(path)
+            rows.append(
+                {
+                    "layout": layout,
+                    "entry": entry.key,
+                    "label": entry.label,
+                    "path": _relative(path),
+                    "env_steps": manifest.steps,
+                    "wall_time_s": manifest.extra.get("wall_time_s"),
+                }
+            )
+        if held_out_dir is not None:
+            held = train_self_play(
+                layout,
+                HELD_OUT_SP_SEEDS,
+                budget,
+                held_out_dir / layout,
+                held_out=True,
+                progress=_bind(progress, f"{layout}: held-out self-play", budget.sp_steps),
+            )
+            write_index({**read_index(index_path), **held}, index_path)
+    return rows
+
+
+def _bind(progress, task: str, total: int):
+    if progress is None:
+        return None
+    return lambda row: progress(task, total, row)
+
+
+def _read_curve(path: Path) -> list[dict]:
+    import csv
+
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))

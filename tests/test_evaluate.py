@@ -1,0 +1,369 @@
+"""Cross-play evaluation: which games are played, with which seeds, and that results are exactly
+reproducible, resumable and survive a killed evaluator."""
+
+import contextlib
+import io
+import json
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ahtbench import cli
+from ahtbench.agent import IdleAgent
+from ahtbench.errors import UserError
+from ahtbench.evaluate import (
+    DEFAULT_EPISODES,
+    EvalConfig,
+    PartnerSet,
+    Reference,
+    evaluate,
+    game_seed,
+    partner_seed,
+    play_pair,
+)
+from ahtbench.overcooked.layouts import get_layout
+from ahtbench.store import Store
+
+REPO = Path(__file__).resolve().parents[1]
+EXAMPLES = REPO / "agents" / "examples"
+FAKE = "tests.fixtures.fake_partners"
+# A cheap reference keeps these tests fast; the scripted chef is the real default.
+CHEAP_REFERENCES = (Reference("reference:circling", "tests.fixtures.fake_partners:CirclingAgent"),)
+
+
+@pytest.fixture(scope="module")
+def partners():
+    return PartnerSet(FAKE)
+
+
+def _config(tmp_path, name="results.sqlite", **kwargs):
+    base = dict(
+        path=str(EXAMPLES / "random_agent.py"),
+        layouts=("cramped_room",),
+        partners="[ir]*",  # idle and random
+        episodes=3,
+        db=str(tmp_path / name),
+    )
+    return EvalConfig(**(base | kwargs))
+
+
+def _run(config, partners):
+    return evaluate(config, partners, references=CHEAP_REFERENCES)
+
+
+def _episodes(db, name="random_agent"):
+    with Store(db) as s:
+        df = s.episodes()
+    return df[df["name"] == name].drop(columns=["submission_id"]).reset_index(drop=True)
+
+
+class SeatProbe:
+    """Records where it stands at the first step: channel 0 marks the observing player."""
+
+    def __init__(self):
+        self.first = None
+
+    def reset(self, n_games, seed):
+        self.first = None
+
+    def act(self, obs):
+        if self.first is None:
+            self.first = obs[..., 0].reshape(len(obs), -1).argmax(axis=1)
+        return np.full(len(obs), 4)
+
+
+def test_pair_plays_the_agent_in_seat_0_then_seat_1():
+    layout = get_layout("cramped_room")
+    probe = SeatProbe()
+    play_pair(probe, IdleAgent(), "cramped_room", 3, seed=1, partner_seed=2)
+    assert probe.first.tolist() == [layout.starts[0]] * 3 + [layout.starts[1]] * 3
+
+
+def test_pair_returns_have_one_row_per_seat():
+    out = play_pair(IdleAgent(), IdleAgent(), "cramped_room", 3, seed=1, partner_seed=2)
+    assert out.returns.shape == out.shaped.shape == out.partner_shaped.shape == (2, 3)
+
+
+def test_game_seed_is_stable_across_processes():
+    # A fixed value: changing the derivation would silently change every stored seed.
+    assert game_seed(0, "cramped_room") == 63229688705766166
+
+
+def test_game_seeds_differ_between_layouts():
+    assert game_seed(0, "cramped_room") != game_seed(0, "counter_circuit")
+
+
+def test_partner_seeds_differ_between_partners():
+    assert partner_seed(1, "a/cramped_room-v1") != partner_seed(1, "b/cramped_room-v1")
+
+
+class Recorder:
+    """Remembers its reset arguments and first observation batch."""
+
+    seen: list = []
+
+    def reset(self, n_games, seed):
+        self.seen.append([n_games, seed])
+
+    def act(self, obs):
+        if len(self.seen[-1]) == 2:
+            self.seen[-1].append(obs.copy())
+        return np.full(len(obs), 4)
+
+
+def test_submission_is_given_the_same_seed_and_first_observations_with_every_partner():
+    from tests.fixtures.fake_partners import CirclingAgent
+
+    Recorder.seen = []
+    seed = game_seed(0, "cramped_room")
+    for partner_id, partner in (("idle/cramped_room-v1", IdleAgent()), ("c", CirclingAgent(""))):
+        play_pair(Recorder(), partner, "cramped_room", 3, seed, partner_seed(seed, partner_id))
+    (n0, s0, obs0), (n1, s1, obs1) = Recorder.seen
+    assert (n0, s0) == (n1, s1) and np.array_equal(obs0, obs1)
+
+
+@pytest.fixture(scope="module")
+def basic(tmp_path_factory, partners):
+    """One small evaluation (three partners on cramped_room), then the same command again."""
+    base = tmp_path_factory.mktemp("basic")
+    config = _config(base, partners="*", json=str(base / "out" / "summary.json"))
+    first = _run(config, partners)
+    return {"config": config, "first": first, "rerun": _run(config, partners), "base": base}
+
+
+def test_only_held_out_partners_are_evaluated(basic):
+    assert {p.partner_id for p in basic["first"].pairs} == {
+        "idle/cramped_room-v1",
+        "random/cramped_room-v1",
+        "circling/cramped_room-v1",
+    }
+
+
+def test_every_episode_is_stored_with_its_seat_and_seed(basic):
+    df = _episodes(basic["config"].db)
+    counts = df.groupby(["partner_id", "seat", "seed"]).size()
+    assert counts.to_dict() == {
+        (p, seat, game_seed(0, "cramped_room")): 3
+        for p in ("circling/cramped_room-v1", "idle/cramped_room-v1", "random/cramped_room-v1")
+        for seat in (0, 1)
+    }
+
+
+def test_summary_cell_means_are_the_stored_means(basic):
+    df = _episodes(basic["config"].db)
+    stored = df.groupby(["partner_id", "seat"])["return"].mean().to_dict()
+    cells = basic["first"].summary["cells"]
+    assert {(c["partner_id"], c["seat"]): c["mean"] for c in cells} == stored
+
+
+def test_json_summary_is_written(basic):
+    written = json.loads(Path(basic["config"].json).read_text())
+    assert written == json.loads(json.dumps(basic["first"].summary))
+
+
+def test_rerun_skips_every_finished_pair(basic):
+    assert basic["rerun"].skipped == 3
+
+
+def test_rerun_gives_the_same_summary(basic):
+    assert basic["rerun"].summary == basic["first"].summary
+
+
+def test_same_submission_and_seed_give_identical_episodes(basic, partners):
+    again = replace(basic["config"], db=str(basic["base"] / "again.sqlite"), json=None)
+    _run(again, partners)
+    assert _episodes(again.db).equals(_episodes(basic["config"].db))
+
+
+def test_two_workers_give_the_same_episodes_as_one(basic, partners):
+    two = replace(basic["config"], db=str(basic["base"] / "two.sqlite"), json=None, workers=2)
+    _run(two, partners)
+    assert _episodes(two.db).equals(_episodes(basic["config"].db))
+
+
+def test_another_seed_records_other_run_seeds(basic, partners):
+    other = replace(basic["config"], db=str(basic["base"] / "seed1.sqlite"), json=None, seed=1)
+    _run(other, partners)
+    assert not set(_episodes(other.db)["seed"]) & set(_episodes(basic["config"].db)["seed"])
+
+
+def test_a_pair_does_not_depend_on_which_other_pairs_are_evaluated(basic, partners):
+    alone = replace(basic["config"], db=str(basic["base"] / "alone.sqlite"), json=None)
+    _run(replace(alone, partners="random*"), partners)
+    together = _episodes(basic["config"].db)
+    together = together[together["partner_id"] == "random/cramped_room-v1"].reset_index(drop=True)
+    assert _episodes(alone.db).equals(together)
+
+
+def test_reference_runs_once_per_results_file(basic, partners, tmp_path):
+    idle = tmp_path / "idle_agent.py"
+    idle.write_text("from ahtbench.agent import IdleAgent as make_agent\n")
+    _run(replace(basic["config"], path=str(idle), json=None), partners)
+    with Store(basic["config"].db) as s:
+        runs = s.runs().merge(s.submissions(), left_on="submission_id", right_on="id")
+    assert (runs["name"] == "reference:circling").sum() == 6  # 3 partners x 2 seats
+
+
+def test_partner_glob_matching_nothing_is_a_user_error(tmp_path, partners):
+    with pytest.raises(UserError, match="no held-out partner on cramped_room matches 'zzz\\*'"):
+        _run(_config(tmp_path, partners="zzz*"), partners)
+
+
+def test_layout_without_partners_is_a_user_error(tmp_path, partners):
+    grid = tmp_path / "kitchen.layout"
+    grid.write_text("XXPXX\nO1 2O\nX   X\nXDXSX\n")
+    with pytest.raises(UserError, match="has no partners"):
+        _run(_config(tmp_path, layouts=(str(grid),)), partners)
+
+
+def test_chef_submission_reproduces_the_chef_reference(tmp_path, partners):
+    config = _config(
+        tmp_path,
+        path=str(EXAMPLES / "chef_agent.py"),
+        partners="idle*",
+        episodes=DEFAULT_EPISODES,
+    )
+    ev = evaluate(config, partners)  # the built-in reference: the scripted chef
+    assert ev.summary["tasks"][0]["normalized"] == 1.0
+
+
+def test_checkpoint_is_evaluated_on_its_own_layout(tmp_path, partners):
+    ckpt = EXAMPLES / "checkpoints" / "coordination_ring.pt"
+    ev = _run(_config(tmp_path, path=str(ckpt), layouts=None, partners="idle*"), partners)
+    assert ev.layouts == ("coordination_ring",)
+
+
+def test_changed_checkpoint_behind_an_agent_file_is_a_new_submission(tmp_path, partners):
+    ckpt = tmp_path / "w.bin"
+    agent = tmp_path / "agent.py"
+    agent.write_text(
+        "from ahtbench.agent import IdleAgent\n"
+        "def make_agent(layout):\n"
+        f"    open({str(ckpt)!r}, 'rb').read()\n"
+        "    return IdleAgent()\n"
+    )
+    ids = []
+    for content in (b"one", b"two"):
+        ckpt.write_bytes(content)
+        ids.append(
+            _run(_config(tmp_path, path=str(agent), partners="idle*"), partners).submission_id
+        )
+    assert ids[0] != ids[1]
+
+
+def _cli(argv):
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = cli.main(["evaluate", *argv])
+    return code, out.getvalue(), err.getvalue()
+
+
+def test_cli_evaluates_the_random_example_with_the_real_registry(tmp_path):
+    code, out, err = _cli(
+        [
+            str(EXAMPLES / "random_agent.py"),
+            *("--layouts", "cramped_room", "--partners", "idle/*", "--episodes", "2"),
+            *("--db", str(tmp_path / "r.sqlite")),
+        ]
+    )
+    assert code == 0 and "random_agent: 2 runs played" in out, err
+
+
+@pytest.mark.slow
+def test_cli_full_evaluation_of_the_random_example(tmp_path):
+    code, out, err = _cli([str(EXAMPLES / "random_agent.py"), "--db", str(tmp_path / "r.sqlite")])
+    assert code == 0 and "runs played" in out, err
+
+
+def test_results_of_older_reference_code_are_not_used(tmp_path, partners, monkeypatch):
+    module = tmp_path / "ref_module_for_test.py"
+    module.write_text("from ahtbench.agent import IdleAgent as Ref\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    refs = (Reference("reference:tmp", "ref_module_for_test:Ref"),)
+    config = _config(tmp_path, partners="idle*")
+    evaluate(config, partners, references=refs)
+    module.write_text("from ahtbench.agent import IdleAgent as Ref  # changed\n")
+    evaluate(replace(config, name="again"), partners, references=refs)
+    with Store(config.db) as s:
+        assert (s.submissions()["name"] == "reference:tmp").sum() == 2
+
+
+# -- kill -9 in the middle of an evaluation --------------------------------------------------
+
+
+KILL_CONFIG = dict(layouts=None, partners="*", episodes=10)
+
+
+def _evaluate_in_subprocess(db: Path) -> subprocess.Popen:
+    script = (
+        "from ahtbench.evaluate import EvalConfig, PartnerSet, Reference, evaluate\n"
+        f"refs = (Reference('reference:circling', '{FAKE}:CirclingAgent'),)\n"
+        f"config = EvalConfig(path={str(EXAMPLES / 'random_agent.py')!r}, db={str(db)!r}, "
+        f"layouts=None, partners='*', episodes={KILL_CONFIG['episodes']})\n"
+        f"evaluate(config, PartnerSet('{FAKE}'), references=refs)\n"
+    )
+    return subprocess.Popen([sys.executable, "-c", script], cwd=REPO)
+
+
+def _finished_runs(db: Path) -> int:
+    try:
+        con = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5)
+        try:
+            return con.execute("SELECT COUNT(*) FROM runs WHERE status = 'done'").fetchone()[0]
+        finally:
+            con.close()
+    except sqlite3.OperationalError:  # not created yet
+        return 0
+
+
+@pytest.fixture(scope="module")
+def killed_and_resumed(tmp_path_factory):
+    base = tmp_path_factory.mktemp("kill9")
+    partners = PartnerSet(FAKE)
+    killed = base / "killed.sqlite"
+    proc = _evaluate_in_subprocess(killed)
+    deadline = time.monotonic() + 120
+    while _finished_runs(killed) < 4:  # two pairs stored, the rest still to come
+        assert proc.poll() is None and time.monotonic() < deadline, "evaluation ended too soon"
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    with Store(killed) as s:
+        integrity, runs_after_kill = s.integrity(), len(s.runs())
+    config = _config(base, name="killed.sqlite", **KILL_CONFIG)
+    resumed = _run(config, partners)
+    clean = _run(replace(config, db=str(base / "clean.sqlite")), partners)
+    return {
+        "integrity": integrity,
+        "runs_after_kill": runs_after_kill,
+        "resumed": resumed,
+        "clean": clean,
+        "killed_db": killed,
+        "clean_db": base / "clean.sqlite",
+    }
+
+
+def test_store_passes_integrity_check_after_kill_9(killed_and_resumed):
+    assert killed_and_resumed["integrity"] == "ok"
+
+
+def test_kill_9_leaves_only_whole_pairs(killed_and_resumed):
+    assert killed_and_resumed["runs_after_kill"] % 2 == 0
+
+
+def test_rerun_after_kill_9_skips_the_stored_pairs(killed_and_resumed):
+    assert killed_and_resumed["resumed"].skipped >= 1
+
+
+def test_rerun_after_kill_9_gives_the_numbers_of_an_uninterrupted_run(killed_and_resumed):
+    k = killed_and_resumed
+    assert k["resumed"].summary["overall"] == k["clean"].summary["overall"] and _episodes(
+        k["killed_db"]
+    ).equals(_episodes(k["clean_db"]))

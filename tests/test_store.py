@@ -1,0 +1,150 @@
+"""The SQLite results store: schema versions, one transaction per run, resumable keys."""
+
+import sqlite3
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from ahtbench import store as store_module
+from ahtbench.store import RunKey, RunResult, Store, StoreError, SubmissionRecord
+
+
+def _record(name="agent", sha="a" * 64, inputs=None, reference=False):
+    return SubmissionRecord(
+        name=name,
+        kind="python",
+        path=f"/x/{name}.py",
+        sha256=sha,
+        inputs=inputs or {},
+        ahtbench_version="0.1.0",
+        partner_set_version="fake-1",
+        is_reference=reference,
+    )
+
+
+def _key(partner="idle/cramped_room-v1", seat=0, episodes=3):
+    return RunKey(partner, "floor", "cramped_room", seat, 1234, episodes)
+
+
+def _result(n=3, value=20.0):
+    return RunResult(np.full(n, value), np.zeros(n), np.ones(n), "2025-01-01T00:00:00", 1.0, 0.5)
+
+
+@pytest.fixture
+def db(tmp_path):
+    with Store(tmp_path / "r.sqlite") as s:
+        yield s
+
+
+def test_new_store_has_current_schema_version(db):
+    assert db.db.execute("PRAGMA user_version").fetchone()[0] == store_module.SCHEMA_VERSION
+
+
+def test_store_uses_write_ahead_logging(db):
+    assert db.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+
+
+def test_same_submission_record_gets_the_same_id(db):
+    assert db.submission_id(_record()) == db.submission_id(_record())
+
+
+def test_changed_input_file_makes_a_new_submission(db):
+    assert db.submission_id(_record(inputs={"w.pt": "1"})) != db.submission_id(
+        _record(inputs={"w.pt": "2"})
+    )
+
+
+def test_recorded_run_is_finished(db):
+    sid = db.submission_id(_record())
+    db.record_run(sid, _key(), _result())
+    assert db.finished(sid) == {_key()}
+
+
+def test_recorded_episodes_come_back_in_order(db):
+    sid = db.submission_id(_record())
+    db.record_run(sid, _key(), replace(_result(), returns=np.array([0.0, 40, 20])))
+    df = db.episodes([sid])
+    assert df["return"].tolist() == [0.0, 40.0, 20.0] and df["soups"].tolist() == [0, 2, 1]
+
+
+def test_runs_that_fail_midway_store_nothing(db):
+    sid = db.submission_id(_record())
+    with pytest.raises(sqlite3.IntegrityError):  # the second run repeats the first's key
+        db.record_runs(sid, [(_key(), _result()), (_key(), _result())])
+    assert db.finished(sid) == set() and len(db.episodes()) == 0
+
+
+def test_result_of_wrong_length_is_refused_before_writing(db):
+    sid = db.submission_id(_record())
+    with pytest.raises(ValueError):
+        db.record_run(sid, _key(episodes=4), _result(n=3))
+
+
+def test_failed_run_is_not_finished(db):
+    sid = db.submission_id(_record())
+    db.record_failure(sid, _key(), "act() raised", "2025-01-01T00:00:00", 0.1)
+    assert db.finished(sid) == set()
+
+
+def test_finished_run_replaces_an_earlier_failure(db):
+    sid = db.submission_id(_record())
+    db.record_failure(sid, _key(), "act() raised", "2025-01-01T00:00:00", 0.1)
+    db.record_run(sid, _key(), _result())
+    assert db.runs(sid)["status"].tolist() == ["done"]
+
+
+def test_failure_never_replaces_a_finished_run(db):
+    sid = db.submission_id(_record())
+    db.record_run(sid, _key(), _result())
+    db.record_failure(sid, _key(), "act() raised", "2025-01-01T00:00:00", 0.1)
+    assert db.runs(sid)["status"].tolist() == ["done"] and len(db.episodes([sid])) == 3
+
+
+def test_store_from_a_newer_ahtbench_is_refused(tmp_path):
+    path = tmp_path / "new.sqlite"
+    con = sqlite3.connect(path)
+    con.execute(f"PRAGMA user_version = {store_module.SCHEMA_VERSION + 1}")
+    con.close()
+    with pytest.raises(StoreError, match="newer"):
+        Store(path)
+
+
+def test_file_that_is_not_sqlite_is_refused(tmp_path):
+    path = tmp_path / "junk.sqlite"
+    path.write_bytes(b"this is not a database" * 100)
+    with pytest.raises(StoreError, match="not an SQLite database"):
+        Store(path)
+
+
+def test_migration_upgrades_an_old_file_and_keeps_its_runs(tmp_path, monkeypatch):
+    path = tmp_path / "old.sqlite"
+    with Store(path) as s:
+        sid = s.submission_id(_record())
+        s.record_run(sid, _key(), _result())
+    new = store_module.SCHEMA_VERSION + 1
+    monkeypatch.setattr(store_module, "SCHEMA_VERSION", new)
+    monkeypatch.setitem(
+        store_module.MIGRATIONS, new, "ALTER TABLE runs ADD COLUMN note TEXT DEFAULT ''"
+    )
+    with Store(path) as s:
+        assert (s.db.execute("PRAGMA user_version").fetchone()[0], s.finished(sid)) == (
+            new,
+            {_key()},
+        )
+
+
+def test_failing_migration_leaves_the_file_at_its_old_version(tmp_path, monkeypatch):
+    path = tmp_path / "old.sqlite"
+    Store(path).close()
+    new = store_module.SCHEMA_VERSION + 1
+    monkeypatch.setattr(store_module, "SCHEMA_VERSION", new)
+    monkeypatch.setitem(store_module.MIGRATIONS, new, "ALTER TABLE no_such_table ADD COLUMN x")
+    with pytest.raises(sqlite3.OperationalError):
+        Store(path)
+    con = sqlite3.connect(path)
+    assert con.execute("PRAGMA user_version").fetchone()[0] == new - 1
+
+
+def test_fresh_store_passes_integrity_check(db):
+    assert db.integrity() == "ok"
