@@ -32,15 +32,12 @@ def bench_env(layout: Layout, batch: int, steps: int, seed: int = 0) -> dict:
         if done[0]:
             state = engine.reset(layout, batch, rng)
         observe(state, out=obs)
-    seconds = time.perf_counter() - start
-    return {
-        "env_steps_per_s": batch * steps / seconds,
-        "batch": batch,
-        "layout": layout.name,
-        "steps": steps,
-        "seconds": seconds,
-        "engine": "ahtbench",
-    }
+    return _figures("ahtbench", layout, batch, steps, time.perf_counter() - start)
+
+
+def _figures(engine_name: str, layout: Layout, batch: int, steps: int, seconds: float) -> dict:
+    return {"env_steps_per_s": batch * steps / seconds, "batch": batch, "layout": layout.name,
+            "steps": steps, "seconds": seconds, "engine": engine_name}
 
 
 def jaxmarl_layout_name(layout: Layout) -> str:
@@ -98,15 +95,9 @@ def bench_jaxmarl_env(
     run(jax.random.PRNGKey(seed + 1)).block_until_ready()  # compile
     start = time.perf_counter()
     run(jax.random.PRNGKey(seed)).block_until_ready()
-    seconds = time.perf_counter() - start
-    return {
-        "env_steps_per_s": batch * steps / seconds,
-        "batch": batch,
-        "layout": layout.name,
-        "steps": steps,
-        "seconds": seconds,
-        "engine": f"jaxmarl {_version('jaxmarl')} {'step' if auto_reset else 'step_env'}",
-    }
+    variant = "step" if auto_reset else "step_env"
+    return _figures(f"jaxmarl {_version('jaxmarl')} {variant}", layout, batch, steps,
+                    time.perf_counter() - start)
 
 
 def _version(package: str) -> str:
