@@ -8,6 +8,7 @@ from ahtbench import nets
 from ahtbench.errors import UserError
 from ahtbench.partners import HeldOutPartnerError, PartnerRegistry, spec_from_dict
 from ahtbench.rollout import play
+from ahtbench.train import entries
 from ahtbench.train import reference as ref
 
 ENTRIES = ("sp", "br8", "br-hgamma")
@@ -16,7 +17,7 @@ ENTRIES = ("sp", "br8", "br-hgamma")
 @pytest.fixture(scope="module")
 def smoke(tmp_path_factory):
     out = tmp_path_factory.mktemp("reference")
-    rows = ref.train_reference(["cramped_room"], ENTRIES, ref.BUDGETS["smoke"], out)
+    rows = ref.train_reference(["cramped_room"], ENTRIES, entries.BUDGETS["smoke"], out)
     return out, rows
 
 
@@ -46,14 +47,14 @@ def test_best_responses_name_their_partners(smoke):
     out, _ = smoke
     manifest = nets.read_manifest(out / "cramped_room" / "br-hgamma.pt")
     assert manifest.extra["partners"] == [
-        ref.sp_partner_id(s, "cramped_room") for s in ref.LOW_GAMMA_SEEDS
+        ref.sp_partner_id(s, "cramped_room") for s in entries.LOW_GAMMA_SEEDS
     ]
 
 
 def test_low_gamma_partners_are_trained_with_their_discount(smoke):
     out, _ = smoke
     manifest = nets.read_manifest(out / "cramped_room" / "population" / "sp-s100.pt")
-    assert manifest.extra["config"]["gamma"] == ref.LOW_GAMMAS[0]
+    assert manifest.extra["config"]["gamma"] == entries.LOW_GAMMAS[0]
 
 
 def test_entries_play_a_full_episode(smoke):
@@ -67,7 +68,7 @@ def test_rerun_keeps_existing_checkpoints(smoke):
     out, _ = smoke
     path = out / "cramped_room" / "br8.pt"
     before = path.stat().st_mtime_ns
-    ref.train_reference(["cramped_room"], ["br8"], ref.BUDGETS["smoke"], out)
+    ref.train_reference(["cramped_room"], ["br8"], entries.BUDGETS["smoke"], out)
     assert path.stat().st_mtime_ns == before
 
 
@@ -87,8 +88,8 @@ def test_best_response_refuses_a_held_out_partner(tmp_path):
     with pytest.raises(HeldOutPartnerError, match="held out"):
         ref.train_best_response(
             "cramped_room",
-            ref.ENTRIES["br-hspeed"],
-            ref.BUDGETS["smoke"],
+            entries.ENTRIES["br-hspeed"],
+            entries.BUDGETS["smoke"],
             tmp_path / "x.pt",
             registry,
         )
@@ -97,18 +98,18 @@ def test_best_response_refuses_a_held_out_partner(tmp_path):
 def test_training_populations_refuse_reserved_held_out_seeds(tmp_path):
     with pytest.raises(UserError, match="reserved"):
         ref.train_self_play(
-            "cramped_room", [0, ref.HELD_OUT_SP_SEEDS[0]], ref.BUDGETS["smoke"], tmp_path
+            "cramped_room", [0, entries.HELD_OUT_SP_SEEDS[0]], entries.BUDGETS["smoke"], tmp_path
         )
 
 
 def test_training_seeds_and_held_out_seeds_are_disjoint():
-    used = {s for e in ref.ENTRIES.values() for s in e.partner_seeds} | {0}
-    assert not used & set(ref.HELD_OUT_SP_SEEDS)
+    used = {s for e in entries.ENTRIES.values() for s in e.partner_seeds} | {0}
+    assert not used & set(entries.HELD_OUT_SP_SEEDS)
 
 
 def test_unknown_entry_lists_the_entries(tmp_path):
     with pytest.raises(UserError, match="choose from sp, br8"):
-        ref.train_reference(["cramped_room"], ["br64"], ref.BUDGETS["smoke"], tmp_path)
+        ref.train_reference(["cramped_room"], ["br64"], entries.BUDGETS["smoke"], tmp_path)
 
 
 def test_self_play_index_round_trips(tmp_path):

@@ -15,7 +15,7 @@ from ahtbench.overcooked.layouts import LAYOUTS
 
 
 def register(subparsers) -> None:
-    from ahtbench.train.reference import BUDGETS, ENTRIES
+    from ahtbench.train.entries import BUDGETS, ENTRIES
 
     p = subparsers.add_parser(
         "train-reference",
@@ -64,7 +64,8 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     import torch
 
-    from ahtbench.train.reference import BUDGETS, train_reference
+    from ahtbench.train.entries import BUDGETS
+    from ahtbench.train.reference import train_reference
 
     keys = [k.strip() for k in args.entries.split(",") if k.strip()]
     if not keys:
