@@ -21,7 +21,7 @@ import importlib
 import json
 import re
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from enum import StrEnum
 from pathlib import Path
 from types import MappingProxyType
@@ -356,17 +356,17 @@ def asset_spec(
                    asset="partners/bc/human-proxy/cramped_room-v1.pt", sha256="...",
                    checkpoint="partners/bc/human-proxy/cramped_room-v1.pt")
     """
-    return PartnerSpec(
-        id=f"{family}/{layout}-v{version}",
-        category=category,
-        split=split,
-        layout=layout,
+    spec = scripted_spec(
+        family,
+        layout,
+        category,
+        split,
         factory=factory,
-        params=params,
-        asset=asset,
-        sha256=sha256,
+        version=version,
         description=description,
+        **params,
     )
+    return replace(spec, asset=asset, sha256=sha256)
 
 
 def spec_from_dict(d: Mapping[str, Any]) -> PartnerSpec:
