@@ -95,3 +95,51 @@ def test_games_must_split_evenly_over_partners():
     pool = PartnerPool([nets.ActorCritic(config, seed=s) for s in (1, 2, 3)], "cramped_room")
     with pytest.raises(ValueError, match="multiple of the partners"):
         train(TINY, partners=pool)
+
+
+class Interrupted(Exception):
+    pass
+
+
+@pytest.mark.parametrize("mode", ["self-play", "best response"])
+def test_an_interrupted_run_resumes_exactly_where_it_stopped(tmp_path, mode):
+    config = PPOConfig(env_steps=5 * 8 * 16, games=8, rollout_steps=16, epochs=1, minibatches=2)
+    policy = nets.PolicyConfig(observation_shape(LAYOUTS["cramped_room"]))
+
+    def run(**kw):
+        pool = None
+        if mode == "best response":
+            pool = PartnerPool([nets.ActorCritic(policy, seed=5)], "cramped_room", [0.5, 1.0])
+        return train(config, partners=pool, **kw)
+
+    straight = run()
+    resume = tmp_path / "run.resume.pt"
+
+    def stop_after_three(row):
+        if row["update"] == 3:
+            raise Interrupted
+
+    with pytest.raises(Interrupted):
+        run(resume_file=resume, save_every_s=0.0, on_update=stop_after_three)
+    assert resume.is_file()
+    resumed = run(resume_file=resume, save_every_s=0.0)
+    assert not resume.is_file()
+    assert [r["policy_loss"] for r in resumed.curve] == [r["policy_loss"] for r in straight.curve]
+    assert all(
+        torch.equal(a, b)
+        for a, b in zip(
+            resumed.net.state_dict().values(), straight.net.state_dict().values(), strict=True
+        )
+    )
+
+
+def test_a_resume_file_of_another_run_is_refused(tmp_path):
+    resume = tmp_path / "run.resume.pt"
+    with pytest.raises(Interrupted):
+        train(TINY, resume_file=resume, save_every_s=0.0, on_update=_raise)
+    with pytest.raises(ValueError, match="different run"):
+        train(TINY, members=2, seeds=[0, 1], resume_file=resume)
+
+
+def _raise(row):
+    raise Interrupted

@@ -30,7 +30,9 @@ BUDGETS = MappingProxyType(
         "smoke": Budget(
             "smoke", sp_steps=4 * 32 * 16, br_steps=4 * 32 * 16, games=32, rollout_steps=16
         ),
-        "standard": Budget("standard", sp_steps=2_000_000, br_steps=3_000_000),
+        # What is bundled, sized to train all six entries of one layout (37 self-play agents,
+        # five best responses) in about 20 min on 2 cores: 40 and 128 updates of 64 x 128 steps.
+        "standard": Budget("standard", sp_steps=40 * 64 * 128, br_steps=128 * 64 * 128),
         "full": Budget("full", sp_steps=5_000_000, br_steps=10_000_000),
     }
 )

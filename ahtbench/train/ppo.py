@@ -286,6 +286,8 @@ def train(
     seeds: Sequence[int] | None = None,
     partners: PartnerPool | None = None,
     on_update: Callable[[dict], None] | None = None,
+    resume_file: str | Path | None = None,
+    save_every_s: float = 60.0,
 ) -> TrainResult:
     """Train `members` agents by self-play, or one agent as best response to `partners`.
 
@@ -297,6 +299,9 @@ def train(
         partners: if given, train one agent as best response: in every game it takes a random
             seat and a partner member plays the other, acting with a speed drawn from the pool.
         on_update: called after every update with that update's row of the learning curve.
+        resume_file: where to keep the run's whole state (weights, optimizer, random generators,
+            games in progress) every `save_every_s` seconds; a run that finds this file resumes
+            from it and continues exactly as if never stopped. The file is removed at the end.
     """
     torch.manual_seed(config.seed)
     gen = torch.Generator().manual_seed(config.seed)
@@ -334,14 +339,40 @@ def train(
     episode_return = np.zeros(n_games)
     curve: list[dict] = []
     env_steps = 0
-    start = time.perf_counter()
+    first_update, elapsed_before = 0, 0.0
+    identity = {
+        "config": config_dict(config),
+        "seeds": seeds,
+        "gammas": gamma.tolist(),
+        "partners": list(partners.names) if partners is not None else None,
+    }
+    resume_file = Path(resume_file) if resume_file is not None else None
+    if resume_file is not None and resume_file.is_file():
+        saved = torch.load(resume_file, weights_only=False)
+        if saved["identity"] != identity:
+            raise ValueError(f"{resume_file} belongs to a different run; remove it to start over")
+        net.load_state_dict(saved["net"])
+        optimizer.load_state_dict(saved["optimizer"])
+        gen.set_state(saved["gen"])
+        torch.set_rng_state(saved["torch_rng"])
+        rng.bit_generator.state = saved["rng"]
+        state, learner_seat, partner_speed = saved["games"]
+        obs = cell_codes(state)
+        episode_return, curve, env_steps = (
+            saved["episode_return"],
+            saved["curve"],
+            saved["env_steps"],
+        )
+        first_update, elapsed_before = saved["update"], saved["seconds"]
+    start = time.perf_counter() - elapsed_before
+    last_save = time.perf_counter()
 
     def learner_view(obs: np.ndarray) -> np.ndarray:
         if partners is None:  # (2, K*g, ...) -> (K, 2g, D): agent i sees both seats of its games
             return obs.reshape(2, k, g, d).transpose(1, 0, 2, 3).reshape(k, 2 * g, d)
         return obs[learner_seat, games].reshape(1, g, d)
 
-    for update in range(config.updates):
+    for update in range(first_update, config.updates):
         progress = update / config.updates
         for group in optimizer.param_groups:
             group["lr"] = config.lr * (1.0 - progress)
@@ -450,11 +481,40 @@ def train(
             "entropy": float(mean_stats[2]),
         }
         curve.append(row)
+        if resume_file is not None and time.perf_counter() - last_save >= save_every_s:
+            _atomic_save(
+                resume_file,
+                {
+                    "identity": identity,
+                    "update": update + 1,
+                    "seconds": time.perf_counter() - start,
+                    "net": net.state_dict(),
+                    "optimizer": optimizer.state_dict(),
+                    "gen": gen.get_state(),
+                    "torch_rng": torch.get_rng_state(),
+                    "rng": rng.bit_generator.state,
+                    "games": (state, learner_seat, partner_speed),
+                    "episode_return": episode_return,
+                    "curve": curve,
+                    "env_steps": env_steps,
+                },
+            )
+            last_save = time.perf_counter()
         if on_update:
             on_update(row)
+    if resume_file is not None:
+        resume_file.unlink(missing_ok=True)
     return TrainResult(
         net=net, env_steps=env_steps, seconds=time.perf_counter() - start, curve=curve
     )
+
+
+def _atomic_save(path: Path, obj) -> None:
+    """Write then rename, so an interruption never leaves half a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    tmp.replace(path)
 
 
 def _partner_actions(

@@ -18,6 +18,7 @@ population uses, and registered held out. The specs of all self-play partners ar
 
 from __future__ import annotations
 
+import hashlib
 import json
 import platform
 import subprocess
@@ -68,6 +69,10 @@ def _git_revision() -> str:
         return out.stdout.strip() or "unknown"
     except (OSError, subprocess.SubprocessError):
         return "unknown"
+
+
+def _short_hash(values) -> str:
+    return hashlib.sha256(json.dumps(list(values)).encode()).hexdigest()[:12]
 
 
 def _relative(path: Path) -> str:
@@ -139,6 +144,8 @@ def train_self_play(
             gammas=[_gamma_of(s) for s in missing],
             seeds=missing,
             on_update=progress,
+            # Named by the agents it trains, so a resume never mixes two populations.
+            resume_file=out_dir / f"population-{_short_hash(missing)}.resume.pt",
         )
         seconds = time.perf_counter() - start
         for i, s in enumerate(missing):
@@ -193,7 +200,9 @@ def train_best_response(
         seed=1,
     )
     start = time.perf_counter()
-    result = train(config, partners=pool, on_update=progress)
+    result = train(
+        config, partners=pool, on_update=progress, resume_file=path.with_suffix(".resume.pt")
+    )
     return _save(
         path,
         result.net.member(0),
