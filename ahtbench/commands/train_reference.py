@@ -86,6 +86,12 @@ def run(args: argparse.Namespace) -> int:
             if task not in tasks:
                 tasks[task] = bar.add_task(task, total=total, ret="-")
             ret = row["episode_return"]
+            if not console.is_terminal and row["update"] % 10 == 0:  # a log file: plain lines
+                console.print(
+                    f"{task}: update {row['update']}, {row['env_steps']:,} / {total:,} env steps, "
+                    f"return {ret:.1f}, {row['seconds']:.0f} s",
+                    highlight=False,
+                )
             bar.update(
                 tasks[task],
                 completed=row["env_steps"],

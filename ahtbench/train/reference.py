@@ -113,6 +113,12 @@ def _save(
     return manifest
 
 
+# Self-play agents train in batched groups of at most this many: one network for the group
+# amortises the Python overhead, but past about 8 members the tensors outgrow the CPU caches and
+# the rate per agent falls (2 cores: 19k env steps/s in all at 8 members, 11k at 35).
+POPULATION_GROUP = 8
+
+
 def train_self_play(
     layout: str,
     seeds: Sequence[int],
@@ -121,8 +127,13 @@ def train_self_play(
     held_out: bool = False,
     progress: Callable[[dict], None] | None = None,
 ) -> dict:
-    """Train the missing self-play agents of `seeds` as one population; returns their specs
-    (dicts for the self-play index) by partner id. Existing checkpoints are kept."""
+    """Train the missing self-play agents of `seeds` (in batched groups); returns their specs
+    (dicts for the self-play index) by partner id. Existing checkpoints are kept.
+
+    Args:
+        progress: called after every update with a learning-curve row whose env_steps counts
+            the steps of all agents trained so far in this call.
+    """
     if not held_out and set(seeds) & set(HELD_OUT_SP_SEEDS):
         raise UserError(
             f"seeds {sorted(set(seeds) & set(HELD_OUT_SP_SEEDS))} are reserved for "
@@ -136,19 +147,28 @@ def train_self_play(
         games=budget.games,
         rollout_steps=budget.rollout_steps,
     )
-    if missing:
+    done = 0  # env steps of the agents trained so far in this call, for `progress`
+    for group in [
+        missing[i : i + POPULATION_GROUP] for i in range(0, len(missing), POPULATION_GROUP)
+    ]:
         start = time.perf_counter()
+
+        def report(row, group=group, done=done):
+            if progress is not None:
+                progress({**row, "env_steps": done + row["env_steps"] * len(group)})
+
         result = train(
             config,
-            members=len(missing),
-            gammas=[_gamma_of(s) for s in missing],
-            seeds=missing,
-            on_update=progress,
+            members=len(group),
+            gammas=[_gamma_of(s) for s in group],
+            seeds=group,
+            on_update=report,
             # Named by the agents it trains, so a resume never mixes two populations.
-            resume_file=out_dir / f"population-{_short_hash(missing)}.resume.pt",
+            resume_file=out_dir / f"population-{_short_hash(group)}.resume.pt",
         )
         seconds = time.perf_counter() - start
-        for i, s in enumerate(missing):
+        done += result.env_steps * len(group)
+        for i, s in enumerate(group):
             _save(
                 paths[s],
                 result.net.member(i),
@@ -156,9 +176,9 @@ def train_self_play(
                 replace(config, gamma=_gamma_of(s)),
                 s,
                 result.env_steps,
-                seconds / len(missing),
+                seconds / len(group),
                 result.curve,
-                {"population": missing, "budget": budget.name},
+                {"population": group, "budget": budget.name},
             )
     specs = {}
     for s in seeds:
@@ -270,7 +290,7 @@ def train_reference(
             seeds,
             budget,
             out / "population",
-            progress=_bind(progress, task, budget.sp_steps),
+            progress=_bind(progress, task, budget.sp_steps * len(seeds)),
         )
         registry = PartnerRegistry()
         for d in specs.values():
@@ -323,7 +343,11 @@ def train_reference(
                 budget,
                 held_out_dir / layout,
                 held_out=True,
-                progress=_bind(progress, f"{layout}: held-out self-play", budget.sp_steps),
+                progress=_bind(
+                    progress,
+                    f"{layout}: held-out self-play",
+                    budget.sp_steps * len(HELD_OUT_SP_SEEDS),
+                ),
             )
             write_index({**read_index(index_path), **held}, index_path)
     return rows

@@ -1,0 +1,54 @@
+"""The bundled reference entries: every one of them, on every classic layout, is present, loads
+through its agent file, carries a complete manifest, and plays a full episode."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ahtbench import nets, partners
+from ahtbench.overcooked.layouts import LAYOUTS
+from ahtbench.rollout import play
+from ahtbench.scripted import ScriptedChef
+from ahtbench.submission import inspect_submission, load_factory
+from ahtbench.train.entries import ENTRIES, HELD_OUT_SP_SEEDS
+
+REFERENCE = partners.REPO_ROOT / "agents" / "reference"
+MAX_CHECKPOINT_BYTES = 2_000_000
+CASES = [(layout, key) for layout in LAYOUTS for key in ENTRIES]
+
+
+@pytest.mark.parametrize(("layout", "key"), CASES)
+def test_bundled_entry_plays_a_full_episode_through_its_agent_file(layout, key):
+    make_agent = load_factory(inspect_submission(REFERENCE / f"{key}.py"))
+    agent = make_agent(layout)
+    episodes = play(layout, agent, ScriptedChef(layout), 2, seed=0)
+    assert episodes.returns.shape == (2,) and np.isfinite(episodes.returns).all()
+
+
+@pytest.mark.parametrize(("layout", "key"), CASES)
+def test_bundled_entry_manifest_records_how_it_was_made(layout, key):
+    path = REFERENCE / layout / f"{key}.pt"
+    manifest = nets.read_manifest(path)
+    extra = manifest.extra
+    assert manifest.layout == layout and manifest.trainer == "ppo"
+    assert extra["entry"] == key and extra["budget"] == "standard"
+    assert manifest.steps > 0 and extra["wall_time_s"] > 0
+    assert {"config", "git_revision", "ahtbench_version"} <= set(extra)
+    assert path.stat().st_size < MAX_CHECKPOINT_BYTES
+    curve = path.with_suffix(".csv").read_text().splitlines()
+    assert curve[0].startswith("update,env_steps") and len(curve) > 1
+
+
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_held_out_self_play_partners_are_registered_for_every_layout(layout):
+    ids = {s.id for s in partners.select(layout=layout, split="held-out")}
+    for seed in HELD_OUT_SP_SEEDS:
+        assert f"sp-s{seed}/{layout}-v1" in ids
+
+
+def test_bundled_files_leave_no_resume_state_behind():
+    leftovers = [str(p) for p in Path(REFERENCE).rglob("*.resume.pt*")]
+    leftovers += [str(p) for p in (partners.REPO_ROOT / "partners").rglob("*.resume.pt*")]
+    assert not leftovers
+
