@@ -117,3 +117,26 @@ def test_self_play_index_round_trips(tmp_path):
     ref.write_index({"a/cramped_room-v1": {"id": "a/cramped_room-v1"}}, path)
     assert ref.read_index(path) == {"a/cramped_room-v1": {"id": "a/cramped_room-v1"}}
     assert json.loads(path.read_text())[0]["id"] == "a/cramped_room-v1"
+
+
+def test_workers_train_layouts_in_parallel_and_register_their_held_out_partners(tmp_path):
+    layouts = ["cramped_room", "counter_circuit"]
+    index = tmp_path / "self-play.json"
+    seen = set()
+    rows = ref.train_reference(
+        layouts,
+        ["sp"],
+        entries.BUDGETS["smoke"],
+        tmp_path / "out",
+        held_out_dir=tmp_path / "held",
+        index_path=index,
+        progress=lambda task, total, row: seen.add(task.split(":")[0]),
+        workers=2,
+        threads=1,
+    )
+    assert [r["layout"] for r in rows] == layouts and seen == set(layouts)
+    held = ref.read_index(index)
+    for layout in layouts:
+        assert (tmp_path / "out" / layout / "sp.pt").is_file()
+        for seed in entries.HELD_OUT_SP_SEEDS:
+            assert held[ref.sp_partner_id(seed, layout)]["split"] == "held-out"

@@ -6,8 +6,9 @@ import argparse
 from pathlib import Path
 
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.progress import BarColumn, Progress, ProgressColumn, TextColumn, TimeRemainingColumn
 from rich.table import Table
+from rich.text import Text
 
 from ahtbench.commands.train_partners import parse_layouts
 from ahtbench.errors import UserError
@@ -57,8 +58,25 @@ def register(subparsers) -> None:
         help="also train the held-out self-play partners into DIR and register them "
         "in partners/self-play.json (maintainers: partners/self-play)",
     )
-    p.add_argument("--threads", type=int, default=2, help="torch threads (default: 2)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="layouts trained at once, one process each (default: 1)",
+    )
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=2,
+        help="torch threads in all, shared by the workers (default: 2)",
+    )
     p.set_defaults(run=run)
+
+
+class _EnvStepsPerSecond(ProgressColumn):
+    def render(self, task) -> Text:
+        rate = task.completed / task.elapsed if task.elapsed else 0.0
+        return Text(f"{rate:,.0f} env steps/s", style="progress.data.speed")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -70,7 +88,9 @@ def run(args: argparse.Namespace) -> int:
     keys = [k.strip() for k in args.entries.split(",") if k.strip()]
     if not keys:
         raise UserError("--entries is empty")
-    torch.set_num_threads(max(1, args.threads))
+    if args.workers < 1 or args.threads < 1:
+        raise UserError("--workers and --threads must be at least 1")
+    torch.set_num_threads(args.threads)
     console = Console()
     tasks: dict[str, int] = {}
     columns = (
@@ -78,6 +98,8 @@ def run(args: argparse.Namespace) -> int:
         BarColumn(),
         TextColumn("{task.completed:,.0f} / {task.total:,.0f} env steps"),
         TextColumn("return {task.fields[ret]}"),
+        _EnvStepsPerSecond(),
+        TextColumn("eta"),
         TimeRemainingColumn(),
     )
     with Progress(*columns, console=console) as bar:
@@ -105,6 +127,8 @@ def run(args: argparse.Namespace) -> int:
             args.out,
             held_out_dir=args.held_out_partners,
             progress=progress,
+            workers=args.workers,
+            threads=max(1, args.threads // args.workers),
         )
     table = Table(title=f"reference entries ({args.budget} budget)")
     for col in ("layout", "entry", "checkpoint", "env steps", "wall time"):

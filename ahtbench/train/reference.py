@@ -261,17 +261,22 @@ def train_reference(
     held_out_dir: Path | None = None,
     index_path: Path = SELF_PLAY_INDEX,
     progress: Callable[[str, int, dict], None] | None = None,
+    workers: int = 1,
+    threads: int | None = None,
 ) -> list[dict]:
     """Train what the entries need on each layout and write their checkpoints.
 
-    Per layout: the self-play population that the entries need (one batched run; existing
-    checkpoints are reused) under `out_root/<layout>/population/`, then each entry as
-    `out_root/<layout>/<key>.pt` (+ .json manifest, .csv learning curve); an entry whose
-    checkpoint exists is kept, so an interrupted run resumes. With `held_out_dir`, also the
-    held-out self-play partners, registered in `index_path`.
+    Per layout: the self-play agents that the entries need (existing checkpoints are reused)
+    under `out_root/<layout>/population/`, then each entry as `out_root/<layout>/<key>.pt`
+    (+ .json manifest, .csv learning curve); an entry whose checkpoint exists is kept and a run
+    in progress resumes from its last saved state, so an interrupted command picks up where it
+    stopped. With `held_out_dir`, also the held-out self-play partners, registered in
+    `index_path` as each layout finishes.
 
     Args:
         progress: called as progress(task, total_env_steps, curve_row) after every update.
+        workers: layouts trained at once, each in its own process.
+        threads: torch threads per worker process (default: leave torch's setting).
 
     Returns:
         one summary row per entry: layout, entry, label, path, env steps, wall time.
@@ -279,78 +284,133 @@ def train_reference(
     unknown = [k for k in entry_keys if k not in ENTRIES]
     if unknown:
         raise UserError(f"unknown entry {unknown[0]!r}: choose from {', '.join(ENTRIES)}")
-    rows = []
-    for layout in layouts:
-        out = out_root / layout
-        entries = [ENTRIES[k] for k in entry_keys]
-        seeds = sorted({s for e in entries for s in (e.partner_seeds or (0,))})
-        task = f"{layout}: self-play population ({len(seeds)} agents)"
-        specs = train_self_play(
-            layout,
-            seeds,
-            budget,
-            out / "population",
-            progress=_bind(progress, task, budget.sp_steps * len(seeds)),
-        )
-        registry = PartnerRegistry()
-        for d in specs.values():
-            registry.register(spec_from_dict(d))
-        for entry in entries:
-            path = out / f"{entry.key}.pt"
-            if not path.is_file():
-                if entry.is_best_response:
-                    train_best_response(
-                        layout,
-                        entry,
-                        budget,
-                        path,
-                        registry,
-                        _bind(progress, f"{layout}: {entry.label}", budget.br_steps),
-                    )
-                else:
-                    source = out / "population" / "sp-s0.pt"
-                    model, manifest = nets.load_policy(source)
-                    nets.save_policy(
-                        path,
-                        model,
-                        layout=layout,
-                        seed=manifest.seed,
-                        steps=manifest.steps,
-                        trainer="ppo",
-                        extra={
-                            **manifest.extra,
-                            "entry": entry.key,
-                            "label": entry.label,
-                            "copied_from": _relative(source),
-                        },
-                    )
-                    save_curve(path.with_suffix(".csv"), _read_curve(source.with_suffix(".csv")))
-            manifest = nets.read_manifest(path)
-            rows.append(
-                {
-                    "layout": layout,
-                    "entry": entry.key,
-                    "label": entry.label,
-                    "path": _relative(path),
-                    "env_steps": manifest.steps,
-                    "wall_time_s": manifest.extra.get("wall_time_s"),
-                }
-            )
-        if held_out_dir is not None:
-            held = train_self_play(
-                layout,
-                HELD_OUT_SP_SEEDS,
-                budget,
-                held_out_dir / layout,
-                held_out=True,
-                progress=_bind(
-                    progress,
-                    f"{layout}: held-out self-play",
-                    budget.sp_steps * len(HELD_OUT_SP_SEEDS),
-                ),
-            )
+    jobs = [(layout, tuple(entry_keys), budget, out_root, held_out_dir) for layout in layouts]
+    rows: dict[str, list[dict]] = {}
+
+    def finish(layout: str, layout_rows: list[dict], held: dict) -> None:
+        rows[layout] = layout_rows
+        if held:  # written by this process only, so parallel layouts never race on the file
             write_index({**read_index(index_path), **held}, index_path)
-    return rows
+
+    if workers <= 1 or len(jobs) <= 1:
+        for job in jobs:
+            finish(job[0], *_train_layout(*job, progress))
+        return [r for layout in layouts for r in rows[layout]]
+
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    context = multiprocessing.get_context("spawn")
+    with context.Manager() as manager:
+        queue = manager.Queue()
+        with ProcessPoolExecutor(
+            workers, mp_context=context, initializer=_init_worker, initargs=(threads,)
+        ) as pool:
+            pending = {pool.submit(_train_layout_in_worker, *job, queue): job[0] for job in jobs}
+            while pending:
+                done, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                while not queue.empty():
+                    if progress is not None:
+                        progress(*queue.get())
+                    else:
+                        queue.get()
+                for future in done:
+                    finish(pending.pop(future), *future.result())
+    return [r for layout in layouts for r in rows[layout]]
+
+
+def _init_worker(threads: int | None) -> None:
+    if threads is not None:
+        torch.set_num_threads(max(1, threads))
+
+
+def _train_layout_in_worker(*job_and_queue):
+    *job, queue = job_and_queue
+    return _train_layout(*job, lambda task, total, row: queue.put((task, total, row)))
+
+
+def _train_layout(
+    layout: str,
+    entry_keys: Sequence[str],
+    budget: Budget,
+    out_root: Path,
+    held_out_dir: Path | None,
+    progress: Callable[[str, int, dict], None] | None,
+) -> tuple[list[dict], dict]:
+    """One layout's entries (and held-out partners): (summary rows, held-out specs by id)."""
+    rows = []
+    out = out_root / layout
+    entries = [ENTRIES[k] for k in entry_keys]
+    seeds = sorted({s for e in entries for s in (e.partner_seeds or (0,))})
+    task = f"{layout}: self-play population ({len(seeds)} agents)"
+    specs = train_self_play(
+        layout,
+        seeds,
+        budget,
+        out / "population",
+        progress=_bind(progress, task, budget.sp_steps * len(seeds)),
+    )
+    registry = PartnerRegistry()
+    for d in specs.values():
+        registry.register(spec_from_dict(d))
+    for entry in entries:
+        path = out / f"{entry.key}.pt"
+        if not path.is_file():
+            if entry.is_best_response:
+                train_best_response(
+                    layout,
+                    entry,
+                    budget,
+                    path,
+                    registry,
+                    _bind(progress, f"{layout}: {entry.label}", budget.br_steps),
+                )
+            else:
+                _copy_self_play_entry(out / "population" / "sp-s0.pt", path, entry)
+        manifest = nets.read_manifest(path)
+        rows.append(
+            {
+                "layout": layout,
+                "entry": entry.key,
+                "label": entry.label,
+                "path": _relative(path),
+                "env_steps": manifest.steps,
+                "wall_time_s": manifest.extra.get("wall_time_s"),
+            }
+        )
+    held = {}
+    if held_out_dir is not None:
+        held = train_self_play(
+            layout,
+            HELD_OUT_SP_SEEDS,
+            budget,
+            held_out_dir / layout,
+            held_out=True,
+            progress=_bind(
+                progress, f"{layout}: held-out self-play", budget.sp_steps * len(HELD_OUT_SP_SEEDS)
+            ),
+        )
+    return rows, held
+
+
+def _copy_self_play_entry(source: Path, path: Path, entry: Entry) -> None:
+    """The SP entry is self-play agent 0, saved again under the entry's name."""
+    model, manifest = nets.load_policy(source)
+    nets.save_policy(
+        path,
+        model,
+        layout=manifest.layout,
+        seed=manifest.seed,
+        steps=manifest.steps,
+        trainer="ppo",
+        extra={
+            **manifest.extra,
+            "entry": entry.key,
+            "label": entry.label,
+            "copied_from": _relative(source),
+        },
+    )
+    save_curve(path.with_suffix(".csv"), _read_curve(source.with_suffix(".csv")))
 
 
 def _bind(progress, task: str, total: int):
