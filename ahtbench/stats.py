@@ -51,14 +51,33 @@ def bootstrap_cell_means(
     Returns:
         (reps, ...) float64: the mean of each cell in each resample.
     """
-    rng = np.random.default_rng(random_state)
     x = np.asarray(returns, np.float64)
-    cells = x.reshape(-1, x.shape[-1])
-    n = cells.shape[1]
-    out = np.empty((reps, cells.shape[0]))
-    for c, values in enumerate(cells):
-        out[:, c] = values[rng.integers(0, n, size=(reps, n))].mean(axis=1)
+    out = bootstrap_ragged_means(list(x.reshape(-1, x.shape[-1])), reps, random_state)
     return out.reshape(reps, *x.shape[:-1])
+
+
+def bootstrap_ragged_means(
+    cells: Sequence[np.ndarray],
+    reps: int = DEFAULT_REPS,
+    random_state: int | np.random.Generator = 0,
+) -> np.ndarray:
+    """`bootstrap_cell_means` for cells of different sizes (the same draws where sizes agree).
+
+    Args:
+        cells: C arrays of shape (N_c,), N_c >= 1: the episode returns of each cell.
+        reps: number of resamples.
+        random_state: seed or Generator.
+
+    Returns:
+        (reps, C) float64: the mean of each cell in each resample.
+    """
+    rng = np.random.default_rng(random_state)
+    out = np.empty((reps, len(cells)))
+    for c, values in enumerate(cells):
+        values = np.asarray(values, np.float64)
+        n = len(values)
+        out[:, c] = values[rng.integers(0, n, size=(reps, n))].mean(axis=1)
+    return out
 
 
 def percentile_ci(samples: np.ndarray, alpha: float = 0.05) -> np.ndarray:
@@ -191,12 +210,33 @@ def group_stats(
     Returns:
         name -> GroupStats, in the order of `groups`.
     """
-    returns = np.asarray(returns, np.float64)
+    cell_means = np.asarray(returns, np.float64).mean(axis=-1)
+    return group_stats_of_means(cell_means, normalizers, boot_means, groups, alpha)
+
+
+def group_stats_of_means(
+    cell_means: np.ndarray,
+    normalizers: np.ndarray,
+    boot_means: np.ndarray,
+    groups: Mapping[str, Sequence[int]],
+    alpha: float = 0.05,
+) -> dict[str, GroupStats]:
+    """`group_stats` from the cell means, for cells of different sizes.
+
+    Args:
+        cell_means: (T, S) mean return of every (task, seat) cell.
+        normalizers: (T,) reference returns.
+        boot_means: (reps, T, S) bootstrap means of the same cells (`bootstrap_ragged_means`
+            reshaped).
+        groups: name -> indices of the tasks in that group.
+        alpha: 1 - confidence level.
+    """
+    cell_means = np.asarray(cell_means, np.float64)
     normalizers = np.asarray(normalizers, np.float64)
     out = {}
     for name, idx in groups.items():
         idx = np.asarray(list(idx), np.int64)
-        point = _group_statistics(returns[idx].mean(axis=-1), normalizers[idx])
+        point = _group_statistics(cell_means[idx], normalizers[idx])
         boot = _group_statistics(boot_means[:, idx], normalizers[idx])
         cis = [tuple(float(v) for v in percentile_ci(b, alpha)) for b in boot]
         out[name] = GroupStats(
@@ -210,6 +250,61 @@ def group_stats(
             iqm_ci=cis[2],
         )
     return out
+
+
+@dataclass(frozen=True)
+class PairedDifference:
+    """Mean of a - b over paired tasks, with a bootstrap CI that resamples whole tasks.
+
+    Attributes:
+        n: tasks with a value for both (NaN pairs are left out).
+        mean_a, mean_b: means over those tasks.
+        diff: mean_a - mean_b.
+        diff_ci: percentile interval of diff over the resamples.
+    """
+
+    n: int
+    mean_a: float
+    mean_b: float
+    diff: float
+    diff_ci: tuple[float, float]
+
+
+def paired_difference(
+    a: np.ndarray,
+    b: np.ndarray,
+    reps: int = DEFAULT_REPS,
+    random_state: int | np.random.Generator = 0,
+    alpha: float = 0.05,
+) -> PairedDifference:
+    """Difference of two agents' means over the same tasks, paired: every resample draws T tasks
+    with replacement and uses both agents' values of the drawn tasks.
+
+    Args:
+        a, b: (T,) per-task values (e.g. mean returns) of two agents on the same T tasks.
+
+    Returns:
+        the `PairedDifference` (all NaN with n = 0 when no task has both values).
+    """
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"a and b must have the same (T,) shape; got {a.shape} and {b.shape}")
+    keep = np.isfinite(a) & np.isfinite(b)
+    a, b = a[keep], b[keep]
+    n = len(a)
+    if n == 0:
+        return PairedDifference(0, np.nan, np.nan, np.nan, (np.nan, np.nan))
+    rng = np.random.default_rng(random_state)
+    idx = rng.integers(0, n, size=(reps, n))
+    boot = (a - b)[idx].mean(axis=1)
+    lo, hi = percentile_ci(boot, alpha)
+    return PairedDifference(
+        n=n,
+        mean_a=float(a.mean()),
+        mean_b=float(b.mean()),
+        diff=float(a.mean() - b.mean()),
+        diff_ci=(float(lo), float(hi)),
+    )
 
 
 def episodes_for_ci(sd: float, half_width: float, seats: int = 2, z: float = 1.96) -> int:
