@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "ahtbench.commands.report_bc",
     "ahtbench.commands.partners",
     "ahtbench.commands.train_reference",
+    "ahtbench.commands.leaderboard",
 )
 
 

@@ -1,0 +1,212 @@
+"""`ahtbench leaderboard`: rank every evaluated agent, print the paper-style table, compare two
+agents, or refresh the bundled leaderboard in leaderboard/."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from rich.console import Console
+
+from ahtbench import leaderboard as lb
+from ahtbench import leaderboard_formats as fmt
+from ahtbench.errors import UserError
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "leaderboard",
+        help="rank every evaluated agent by normalized score; paper-style table; compare two",
+        description="Rank the agents in results files by their overall normalized score (95% "
+        "CIs), with columns per partner category and layout, as a terminal table, Markdown, "
+        "CSV, LaTeX or a static HTML page with plots. The six reference entries "
+        "(agents/reference) are marked; any other submission is ranked among them. The tables "
+        "are a function of the results files alone (and, for training cost and learning "
+        "curves, of the entries' manifests).",
+        epilog="Newcomer flow: `ahtbench evaluate agents/examples/random_agent.py`, then "
+        "`ahtbench leaderboard`: the default --db merges your results/ahtbench.sqlite into the "
+        "bundled leaderboard/results.sqlite, so your agent is ranked among the reference "
+        "entries without changing the bundled file.",
+    )
+    p.add_argument(
+        "--db",
+        nargs="+",
+        metavar="PATH",
+        help="results files to show, merged (default: the bundled leaderboard/results.sqlite "
+        f"plus {lb.USER_DB} where it exists; with --refresh: leaderboard/results.sqlite)",
+    )
+    p.add_argument(
+        "--layouts", nargs="+", metavar="LAYOUT", help="only these layouts (default: all)"
+    )
+    p.add_argument(
+        "--categories",
+        nargs="+",
+        metavar="CATEGORY",
+        help="only partners of these categories, e.g. human-proxy slowed (default: all)",
+    )
+    p.add_argument(
+        "--format",
+        nargs="+",
+        choices=fmt.FORMATS,
+        metavar="FORMAT",
+        help=f"one or more of {', '.join(fmt.FORMATS)} (default: terminal; with --refresh: md "
+        "csv html). Without --out, each is printed; with --out, files are written",
+    )
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        help="write the files of each format here (md: leaderboard.md + plots/*.svg; csv: "
+        "leaderboard.csv, crossplay.csv, paper.csv; latex: leaderboard.tex; html: index.html); "
+        "with --paper or --compare: paper.* or compare.* (default with --refresh: leaderboard/)",
+    )
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument(
+        "--paper",
+        action="store_true",
+        help="the paper-style table instead: proxy-human return ± SE per layout for SP, BR(8), "
+        "BR(16), BR(32), BR(H_speed), BR(H_gamma) and training cost; with cramped_room, the seed "
+        "paper's Table 1 beside it (e.g. --paper --format md --layouts cramped_room)",
+    )
+    mode.add_argument(
+        "--compare",
+        nargs=2,
+        metavar=("A", "B"),
+        help="per-category differences A - B with paired bootstrap CIs (pairs: the same "
+        "partner, layout and seat)",
+    )
+    mode.add_argument(
+        "--refresh",
+        action="store_true",
+        help="re-evaluate the six reference entries (agents/reference/<key>.py, skipping "
+        "missing ones) into leaderboard/results.sqlite, then regenerate leaderboard/",
+    )
+    p.add_argument(
+        "--entries",
+        metavar="DIR",
+        type=Path,
+        default=lb.ENTRIES_DIR,
+        help="folder of the reference entries: <key>.py agent files, <layout>/<key>.json "
+        "manifests and .csv learning curves (default: agents/reference)",
+    )
+    refresh = p.add_argument_group("with --refresh")
+    refresh.add_argument(
+        "--episodes",
+        type=int,
+        metavar="N",
+        help="episodes per partner, layout and seat (default: the evaluator's, 100)",
+    )
+    refresh.add_argument(
+        "--workers", type=int, default=1, metavar="N", help="evaluation processes (default: 1)"
+    )
+    refresh.add_argument(
+        "--registry", metavar="MODULE", help="partner registry module (default: ahtbench.partners)"
+    )
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    out = Console(width=None if sys.stdout.isatty() else 240, soft_wrap=False)
+    err = Console(stderr=True)
+    formats = args.format or (["md", "csv", "html"] if args.refresh else ["terminal"])
+    out_dir = Path(args.out) if args.out else (lb.BUNDLED_DIR if args.refresh else None)
+    if args.refresh:
+        db = Path(args.db[0]) if args.db else lb.BUNDLED_DB
+        if args.db and len(args.db) > 1:
+            raise UserError("--refresh writes one results file; pass a single --db")
+        plan = lb.refresh_plan(args.entries)
+        for label, path in plan.missing:
+            err.print(f"skipping {label}: {path} does not exist", highlight=False)
+        _refresh(plan, db, args, err)
+        paths = [db]
+    else:
+        paths = [Path(p) for p in args.db] if args.db else lb.default_db_paths()
+    results = lb.load_results(paths)
+
+    if args.compare:
+        cmp = lb.compare(results, *args.compare, args.layouts, args.categories)
+        view = fmt.comparison_view(cmp)
+        return _emit_single(view, fmt.comparison_csv(cmp), formats, out_dir, out, err)
+    if args.paper:
+        paper = lb.paper_table(results, args.layouts, args.entries)
+        view = fmt.paper_view(paper)
+        return _emit_single(view, fmt.paper_csv(paper), formats, out_dir, out, err)
+
+    board = lb.leaderboard(results, args.layouts, args.categories)
+    needs_paper = any(f != "terminal" for f in formats)
+    paper = lb.paper_table(results, args.layouts, args.entries) if needs_paper else None
+    curves = lb.learning_curves(board.layouts, args.entries) if needs_paper else {}
+    if "terminal" in formats:
+        out.print(fmt.rich_table(fmt.ranking_view(board)))
+    if out_dir is not None:
+        files = fmt.leaderboard_files(board, paper, curves, formats)
+        _report(fmt.write_outputs(files, out_dir), out_dir, err)
+        return 0
+    text = {
+        "md": lambda: fmt.leaderboard_markdown(board, paper),
+        "csv": lambda: fmt.ranking_csv(board),
+        "latex": lambda: fmt.leaderboard_latex(board, paper),
+        "html": lambda: fmt.leaderboard_html(board, paper, curves),
+    }
+    for f in formats:
+        if f in text:
+            sys.stdout.write(text[f]())
+    return 0
+
+
+def _refresh(plan: lb.RefreshPlan, db: Path, args: argparse.Namespace, err: Console) -> None:
+    """Evaluate the found entries one by one, with a progress bar on a terminal."""
+    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
+    from rich.progress import Progress as RichProgress
+
+    from ahtbench.evaluate import Progress
+
+    if not plan.found:
+        lb.refresh(plan, db)  # raises the UserError that says what is missing
+    for label, path in plan.found:
+        err.print(f"evaluating {label} ({path}) into {db}", highlight=False)
+        columns = (
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("runs"),
+            TimeElapsedColumn(),
+        )
+        with RichProgress(
+            *columns, console=err, transient=True, disable=not err.is_terminal
+        ) as bar:
+            task = bar.add_task(label, total=None)
+            progress = Progress(
+                start=lambda total, t=task: bar.update(t, total=total),
+                advance=lambda runs, episodes, t=task: bar.update(t, advance=runs),
+                note=lambda text, t=task, name=label: bar.update(t, description=f"{name}: {text}"),
+            )
+            (evaluation,) = lb.refresh(
+                lb.RefreshPlan(((label, path),)),
+                db,
+                args.layouts,
+                args.episodes,
+                args.workers,
+                args.registry,
+                progress=progress,
+            )
+        played = 2 * (len(evaluation.pairs) - evaluation.skipped)
+        err.print(f"{label}: {played} runs played, {2 * evaluation.skipped} already stored")
+
+
+def _emit_single(view, csv_text: str, formats, out_dir: Path | None, out, err) -> int:
+    if "terminal" in formats:
+        out.print(fmt.rich_table(view))
+    if out_dir is not None:
+        files = fmt.single_view_files(view, csv_text, formats)
+        _report(fmt.write_outputs(files, out_dir), out_dir, err)
+        return 0
+    for f in formats:
+        for body in fmt.single_view_files(view, csv_text, [f]).values():
+            sys.stdout.write(body)
+    return 0
+
+
+def _report(paths: list[Path], out_dir: Path, err: Console) -> None:
+    names = ", ".join(str(p.relative_to(out_dir)) for p in paths if p.parent == out_dir)
+    err.print(f"wrote {len(paths)} files to {out_dir}: {names}", highlight=False)
