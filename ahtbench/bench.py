@@ -36,8 +36,14 @@ def bench_env(layout: Layout, batch: int, steps: int, seed: int = 0) -> dict:
 
 
 def _figures(engine_name: str, layout: Layout, batch: int, steps: int, seconds: float) -> dict:
-    return {"env_steps_per_s": batch * steps / seconds, "batch": batch, "layout": layout.name,
-            "steps": steps, "seconds": seconds, "engine": engine_name}
+    return {
+        "env_steps_per_s": batch * steps / seconds,
+        "batch": batch,
+        "layout": layout.name,
+        "steps": steps,
+        "seconds": seconds,
+        "engine": engine_name,
+    }
 
 
 def jaxmarl_layout_name(layout: Layout) -> str:
@@ -96,8 +102,13 @@ def bench_jaxmarl_env(
     start = time.perf_counter()
     run(jax.random.PRNGKey(seed)).block_until_ready()
     variant = "step" if auto_reset else "step_env"
-    return _figures(f"jaxmarl {_version('jaxmarl')} {variant}", layout, batch, steps,
-                    time.perf_counter() - start)
+    return _figures(
+        f"jaxmarl {_version('jaxmarl')} {variant}",
+        layout,
+        batch,
+        steps,
+        time.perf_counter() - start,
+    )
 
 
 def _version(package: str) -> str:

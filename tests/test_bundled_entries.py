@@ -51,4 +51,3 @@ def test_bundled_files_leave_no_resume_state_behind():
     leftovers = [str(p) for p in Path(REFERENCE).rglob("*.resume.pt*")]
     leftovers += [str(p) for p in (partners.REPO_ROOT / "partners").rglob("*.resume.pt*")]
     assert not leftovers
-
