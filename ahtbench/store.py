@@ -24,7 +24,7 @@ from ahtbench.overcooked.engine import DELIVERY_REWARD
 if TYPE_CHECKING:
     import pandas as pd
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 # MIGRATIONS[v] turns a version v - 1 file into version v (0 = empty file).
 MIGRATIONS: dict[int, str] = {
@@ -69,6 +69,23 @@ MIGRATIONS: dict[int, str] = {
         partner_shaped REAL NOT NULL,
         PRIMARY KEY (run_id, episode)
     );
+    """,
+    # Episodes keyed by their primary key alone (no hidden rowid and second index): half the
+    # bytes per episode, which keeps the bundled leaderboard file small.
+    2: """
+    CREATE TABLE episodes_v2 (
+        run_id INTEGER NOT NULL REFERENCES runs(id) ON DELETE CASCADE,
+        episode INTEGER NOT NULL,
+        return REAL NOT NULL,
+        soups INTEGER NOT NULL,
+        shaped REAL NOT NULL,
+        partner_shaped REAL NOT NULL,
+        PRIMARY KEY (run_id, episode)
+    ) WITHOUT ROWID;
+    INSERT INTO episodes_v2 SELECT run_id, episode, return, soups, shaped, partner_shaped
+        FROM episodes;
+    DROP TABLE episodes;
+    ALTER TABLE episodes_v2 RENAME TO episodes;
     """,
 }
 

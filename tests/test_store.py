@@ -148,3 +148,21 @@ def test_failing_migration_leaves_the_file_at_its_old_version(tmp_path, monkeypa
 
 def test_fresh_store_passes_integrity_check(db):
     assert db.integrity() == "ok"
+
+
+def test_version_1_file_upgrades_to_episodes_without_rowid_keeping_every_episode(
+    tmp_path, monkeypatch
+):
+    path = tmp_path / "v1.sqlite"
+    with monkeypatch.context() as m:
+        m.setattr(store_module, "SCHEMA_VERSION", 1)
+        with Store(path) as s:
+            sid = s.submission_id(_record())
+            s.record_run(sid, _key(), _result())
+            before = s.episodes().to_dict("records")
+    with Store(path) as s:
+        assert s.db.execute("PRAGMA user_version").fetchone()[0] == 2
+        assert s.episodes().to_dict("records") == before and before
+        sql = s.db.execute("SELECT sql FROM sqlite_master WHERE name = 'episodes'").fetchone()[0]
+        assert "WITHOUT ROWID" in sql
+        assert s.integrity() == "ok"
