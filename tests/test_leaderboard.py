@@ -820,7 +820,19 @@ def test_cli_compare_prints_each_category(db):
 def test_cli_out_writes_every_format(db, tmp_path):
     out = tmp_path / "out"
     code, _, err = _cli(
-        ["--db", str(db), "--format", "md", "csv", "latex", "html", "--out", str(out)]
+        [
+            "--db",
+            str(db),
+            "--format",
+            "md",
+            "csv",
+            "latex",
+            "html",
+            "--out",
+            str(out),
+            "--entries",
+            str(tmp_path / "no-entries"),  # no learning curves: the set of files is fixed
+        ]
     )
     names = {str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()}
     assert code == 0 and names == {
@@ -943,13 +955,12 @@ def test_refresh_leaves_one_compact_results_file(refreshed):
 # -- the bundled leaderboard -------------------------------------------------------------------
 
 BUNDLED = REPO / "leaderboard"
-needs_bundled = pytest.mark.skipif(
-    not (BUNDLED / "results.sqlite").is_file(),
-    reason="no bundled leaderboard/results.sqlite yet (ahtbench leaderboard --refresh makes it)",
-)
 
 
-@needs_bundled
+def test_the_bundled_results_file_is_committed():
+    assert (BUNDLED / "results.sqlite").is_file(), "make it with: ahtbench leaderboard --refresh"
+
+
 def test_bundled_leaderboard_is_in_sync_with_its_results(tmp_path):
     code, _, err = _cli(
         [
@@ -977,7 +988,6 @@ def test_bundled_leaderboard_is_in_sync_with_its_results(tmp_path):
     )
 
 
-@needs_bundled
 def test_bundled_leaderboard_shows_the_six_entries_on_all_five_layouts():
     board = lb.leaderboard(lb.load_results([BUNDLED / "results.sqlite"]))
     refs = [r for r in board.rows if r.submission.role == lb.REFERENCE]
@@ -985,7 +995,6 @@ def test_bundled_leaderboard_shows_the_six_entries_on_all_five_layouts():
     assert all(r.rank is not None and set(r.layouts) == set(lb.LAYOUTS) for r in refs)
 
 
-@needs_bundled
 def test_readme_paper_table_is_the_commands_output():
     code, out, _ = _cli(
         [

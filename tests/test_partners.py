@@ -289,7 +289,8 @@ def test_partners_list_json_applies_every_filter(capsys):
 def test_partners_list_prints_a_table_with_the_partner_set_version(capsys):
     assert run(["partners", "list", "--layout", "cramped_room"]) == 0
     out = capsys.readouterr().out
-    assert "partners (partner set v1)" in out and "idle/cramped_room-v1" in out
+    assert f"partners (partner set v{partners.PARTNER_SET_VERSION})" in out
+    assert "idle/cramped_room-v1" in out
 
 
 def test_partners_show_prints_the_spec_and_returns_with_the_chef(capsys):
