@@ -208,7 +208,7 @@ def heatmap(
     values = np.asarray(colour_values, np.float64)
     n_rows, n_cols = values.shape
     cell_w, cell_h = 34.0, 20.0
-    left = 12 + 6.5 * max((len(r) for r in row_labels), default=4)
+    left = 16 + 7.5 * max((len(r) for r in row_labels), default=4)
     top = 34 + 5.6 * max((len(c) for c in col_labels), default=4)
     width = max(left + cell_w * n_cols + 20, 16 + 7 * len(title), left + 150 + 6.5 * len(legend))
     height = top + cell_h * n_rows + 44

@@ -93,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     console = Console()
     tasks: dict[str, int] = {}
+    last_return: dict[str, str] = {}
     columns = (
         TextColumn("{task.description}"),
         BarColumn(),
@@ -108,17 +109,16 @@ def run(args: argparse.Namespace) -> int:
             if task not in tasks:
                 tasks[task] = bar.add_task(task, total=total, ret="-")
             ret = row["episode_return"]
+            if ret == ret:  # not NaN: some episodes ended in this update
+                last_return[task] = f"{ret:.1f}"
             if not console.is_terminal and row["update"] % 10 == 0:  # a log file: plain lines
                 console.print(
                     f"{task}: update {row['update']}, {row['env_steps']:,} / {total:,} env steps, "
-                    f"return {ret:.1f}, {row['seconds']:.0f} s",
+                    f"return {last_return.get(task, '-')}, {row['seconds']:.0f} s",
                     highlight=False,
+                    soft_wrap=True,
                 )
-            bar.update(
-                tasks[task],
-                completed=row["env_steps"],
-                **({} if ret != ret else {"ret": f"{ret:.1f}"}),
-            )
+            bar.update(tasks[task], completed=row["env_steps"], ret=last_return.get(task, "-"))
 
         rows = train_reference(
             parse_layouts(args.layouts),
