@@ -49,13 +49,14 @@ def register(subparsers) -> None:
     b.set_defaults(run=run_bc)
 
 
-def parse_layouts(text: str) -> list[str]:
+def parse_layouts(text: str, why: str = "human data exists for") -> list[str]:
+    """Comma-separated classic layout names (aliases allowed); `why` says why only those."""
     names = [ALIASES.get(n.strip(), n.strip()) for n in text.split(",") if n.strip()]
     unknown = [n for n in names if n not in LAYOUTS]
     if unknown or not names:
         raise UserError(
             f"unknown layout {unknown[0] if unknown else text!r} for --layouts: "
-            f"human data exists for {', '.join(LAYOUTS)}"
+            f"{why} {', '.join(LAYOUTS)}"
         )
     return names
 

@@ -121,7 +121,11 @@ def run(args: argparse.Namespace) -> int:
             bar.update(tasks[task], completed=row["env_steps"], ret=last_return.get(task, "-"))
 
         rows = train_reference(
-            parse_layouts(args.layouts),
+            parse_layouts(
+                args.layouts,
+                why="best responses load their self-play partners from the partner registry, "
+                "which covers",
+            ),
             keys,
             BUDGETS[args.budget],
             args.out,
