@@ -1,6 +1,9 @@
 """Engine throughput under pytest-benchmark (enable with --benchmark-enable); no timed asserts."""
 
+import json
+
 import numpy as np
+import pytest
 
 from ahtbench.bench import bench_env
 from ahtbench.overcooked import engine
@@ -32,3 +35,15 @@ def test_bench_env_reports_steps_per_second():
         and result["batch"] == 8
         and result["layout"] == "cramped_room"
     )
+
+
+@pytest.mark.parametrize("members", [1, 2])
+def test_bench_train_writes_the_rate_counting_every_members_env_steps(tmp_path, members):
+    from ahtbench.cli import main
+
+    out = tmp_path / "train.json"
+    args = ["bench", "train", "--steps", "8192", "--threads", "1", "--json", str(out)]
+    assert main([*args, "--members", str(members)]) == 0
+    figures = json.loads(out.read_text())
+    assert figures["env_steps"] == members * 8192 and figures["members"] == members
+    assert figures["env_steps_per_s"] > 0 and "final_return" in figures

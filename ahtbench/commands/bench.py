@@ -53,6 +53,13 @@ def register(subparsers) -> None:
     )
     tr.add_argument("--threads", type=int, default=2, help="torch threads (default: 2)")
     tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument(
+        "--members",
+        type=int,
+        default=1,
+        help="self-play agents trained side by side in one batched network; the rate counts "
+        "the env steps of all of them (default: 1)",
+    )
     tr.add_argument("--json", type=Path, metavar="PATH", help="write the figures as JSON")
     tr.set_defaults(run=run_train)
 
@@ -110,17 +117,19 @@ def run_train(args: argparse.Namespace) -> int:
     from ahtbench.errors import UserError
     from ahtbench.train.ppo import PPOConfig, train
 
-    if args.steps < 1:
-        raise UserError("--steps must be positive")
+    if args.steps < 1 or args.members < 1:
+        raise UserError("--steps and --members must be positive")
     torch.set_num_threads(args.threads)
     config = PPOConfig(layout=get_layout(args.layout).name, env_steps=args.steps, seed=args.seed)
     console = Console()
     with console.status(f"training self-play PPO for {config.updates} updates"):
-        result = train(config)
+        result = train(config, members=args.members)
     returns = [r["episode_return"] for r in result.curve if not math.isnan(r["episode_return"])]
+    env_steps = result.env_steps * args.members
     figures = {
-        "env_steps_per_s": result.env_steps_per_s,
-        "env_steps": result.env_steps,
+        "env_steps_per_s": env_steps / result.seconds,
+        "env_steps": env_steps,
+        "members": args.members,
         "seconds": result.seconds,
         "final_return": returns[-1] if returns else None,
         "layout": config.layout,
@@ -128,8 +137,8 @@ def run_train(args: argparse.Namespace) -> int:
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
     }
     console.print(
-        f"{config.layout}: {result.env_steps:,} env steps in {result.seconds:.1f} s = "
-        f"[bold]{result.env_steps_per_s:,.0f}[/] env-steps/s; last mean return "
+        f"{config.layout}: {env_steps:,} env steps in {result.seconds:.1f} s = "
+        f"[bold]{figures['env_steps_per_s']:,.0f}[/] env-steps/s; last mean return "
         f"{figures['final_return']}"
     )
     if args.json:
