@@ -113,9 +113,10 @@ def _save(
     return manifest
 
 
-# Self-play agents train in batched groups of at most this many: one network for the group
-# amortises the Python overhead, but past about 8 members the tensors outgrow the CPU caches and
-# the rate per agent falls (2 cores: 19k env steps/s in all at 8 members, 11k at 35).
+# Self-play agents train in batched groups of at most this many: on 2 cores the rate is about
+# that of one batch of all of them (19.6k env steps/s in all at 8 members, 18.6k at 35:
+# `ahtbench bench train --members K`), with a fraction of the memory, and each group's agents
+# are saved as soon as it finishes.
 POPULATION_GROUP = 8
 
 
