@@ -71,6 +71,18 @@ def nice_ticks(lo: float, hi: float, n: int = 5) -> list[float]:
     return ticks
 
 
+def _y_grid(ticks, y, left: float, right: float) -> list[str]:
+    """A horizontal grid line and a label at each y tick."""
+    out = []
+    for t in ticks:
+        out.append(
+            f'<line class="grid" x1="{_n(left)}" x2="{_n(right)}" '
+            f'y1="{_n(y(t))}" y2="{_n(y(t))}" stroke="#ddd"/>'
+        )
+        out.append(_text(left - 4, y(t) + 4, _tick_label(t), "end"))
+    return out
+
+
 def _tick_label(v: float) -> str:
     if abs(v) >= 1e6:
         return f"{v / 1e6:g}M"
@@ -130,12 +142,7 @@ def bar_chart(
         return top + plot_h * (1 - v / y_top)
 
     body = [_text(left, 16, title, extra=' font-weight="bold"')]
-    for t in ticks:
-        body.append(
-            f'<line class="grid" x1="{_n(left)}" x2="{_n(left + group_w * len(groups))}" '
-            f'y1="{_n(y(t))}" y2="{_n(y(t))}" stroke="#ddd"/>'
-        )
-        body.append(_text(left - 4, y(t) + 4, _tick_label(t), "end"))
+    body += _y_grid(ticks, y, left, left + group_w * len(groups))
     body.append(
         _text(
             12,
@@ -277,12 +284,7 @@ def line_chart(
         return top + plot_h * (1 - (v - y_ticks[0]) / (y_ticks[-1] - y_ticks[0]))
 
     body = [_text(left, 16, title, extra=' font-weight="bold"')]
-    for t in y_ticks:
-        body.append(
-            f'<line class="grid" x1="{_n(left)}" x2="{_n(left + plot_w)}" y1="{_n(py(t))}" '
-            f'y2="{_n(py(t))}" stroke="#ddd"/>'
-        )
-        body.append(_text(left - 4, py(t) + 4, _tick_label(t), "end"))
+    body += _y_grid(y_ticks, py, left, left + plot_w)
     for t in x_ticks:
         body.append(_text(px(t), top + plot_h + 15, _tick_label(t), "middle"))
     body.append(_text(left + plot_w / 2, top + plot_h + 34, x_label, "middle"))
