@@ -47,3 +47,24 @@ def test_bench_train_writes_the_rate_counting_every_members_env_steps(tmp_path, 
     figures = json.loads(out.read_text())
     assert figures["env_steps"] == members * 8192 and figures["members"] == members
     assert figures["env_steps_per_s"] > 0 and "final_return" in figures
+
+
+def test_bench_train_takes_another_batch_shape_and_reports_it(tmp_path):
+    from ahtbench.cli import main
+
+    out = tmp_path / "train.json"
+    args = ["bench", "train", "--steps", "256", "--threads", "1", "--json", str(out)]
+    assert main([*args, "--games", "4", "--rollout-steps", "16", "--minibatches", "2"]) == 0
+    figures = json.loads(out.read_text())
+    assert (figures["games"], figures["rollout_steps"], figures["minibatches"]) == (4, 16, 2)
+    assert figures["env_steps"] == 256
+
+
+@pytest.mark.parametrize(
+    "bad", [["--minibatches", "0"], ["--games", "1", "--rollout-steps", "1", "--minibatches", "3"]]
+)
+def test_bench_train_refuses_impossible_batch_shapes(bad, capsys):
+    from ahtbench.cli import main
+
+    assert main(["bench", "train", "--steps", "64", *bad]) == 2
+    assert "error:" in capsys.readouterr().err

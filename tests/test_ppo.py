@@ -1,3 +1,5 @@
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import pytest
 import torch
@@ -6,7 +8,15 @@ from ahtbench import nets
 from ahtbench.overcooked import engine
 from ahtbench.overcooked.layouts import LAYOUTS
 from ahtbench.overcooked.observe import cell_codes, observation_shape, observe
-from ahtbench.train.ppo import PartnerPool, PopulationNet, PPOConfig, train
+from ahtbench.train import ppo
+from ahtbench.train.ppo import (
+    Minibatch,
+    PartnerPool,
+    PopulationNet,
+    PPOConfig,
+    _minibatch_grads,
+    train,
+)
 
 TINY = PPOConfig(env_steps=2 * 8 * 32, games=8, rollout_steps=32, epochs=2, minibatches=2)
 
@@ -35,23 +45,102 @@ def test_population_net_computes_each_members_actor_critic_on_the_observation(na
         torch.testing.assert_close(values[k], dense_values, atol=1e-5, rtol=1e-5)
 
 
-def test_population_net_gradients_equal_the_dense_networks():
-    layout = LAYOUTS["cramped_room"]
+@pytest.mark.parametrize("name", LAYOUTS)
+def test_the_update_and_the_rollout_compute_the_same_outputs(name):
+    """The update looks up only the changed cells, the rollout every cell."""
+    layout = LAYOUTS[name]
     pop = PopulationNet(
-        nets.PolicyConfig(observation_shape(layout)), [3], engine.rules(layout).initial_cells
+        nets.PolicyConfig(observation_shape(layout)), [1, 2], engine.rules(layout).initial_cells
     )
-    dense = pop.member(0)
-    s = late_state("cramped_room")
-    logits, values = pop(torch.from_numpy(cell_codes(s)[0])[None])
-    (logits.square().sum() + values.sum()).backward()
-    dl, dv = dense(observe(s)[0])
-    (dl.square().sum() + dv.sum()).backward()
-    torch.testing.assert_close(
-        pop.w_in.grad[0, :, :64], dense.actor[0].weight.grad.T, atol=1e-5, rtol=1e-4
+    codes = torch.from_numpy(cell_codes(late_state(name)))  # member k plays seat k
+    with torch.no_grad():
+        sparse = pop._layers(codes, None, sparse=True)[1][-1]
+        dense = pop._layers(codes, None, sparse=False)[1][-1]
+    torch.testing.assert_close(sparse, dense, atol=1e-5, rtol=1e-5)
+
+
+def test_group_order_groups_keys_of_any_size():
+    rng = np.random.default_rng(0)
+    for high in (50, 70_000, 3_000_000):
+        keys = torch.from_numpy(rng.integers(0, high, 5000))
+        grouped = keys[ppo._group_order(keys)]
+        assert (grouped[1:] >= grouped[:-1]).all()
+
+
+def _dense_ppo_loss(model, obs, batch, config):
+    """The PPO loss of one member, by autograd on the plain network (the reference)."""
+    logits, value = model(obs)
+    logp_all = torch.log_softmax(logits, -1)
+    ratio = torch.exp(logp_all.gather(-1, batch.act[:, None])[:, 0] - batch.logp)
+    adv = batch.adv  # as given: the trainer normalises them per minibatch
+    clip = config.clip
+    policy_loss = -torch.min(ratio * adv, ratio.clamp(1 - clip, 1 + clip) * adv).mean()
+    v_clipped = batch.val + (value - batch.val).clamp(-clip, clip)
+    value_loss = 0.5 * torch.max((value - batch.ret) ** 2, (v_clipped - batch.ret) ** 2).mean()
+    entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
+    return policy_loss + config.vf_coef * value_loss - config.ent_coef * entropy
+
+
+@pytest.mark.parametrize("name", ["cramped_room", "counter_circuit"])
+def test_hand_written_ppo_gradients_equal_autograd_on_the_dense_networks(name, monkeypatch):
+    layout = LAYOUTS[name]
+    config = PPOConfig(layout=name)
+    pop = PopulationNet(
+        nets.PolicyConfig(observation_shape(layout), hidden=(64, 64, 32)),
+        [3, 4],
+        engine.rules(layout).initial_cells,
     )
-    torch.testing.assert_close(
-        pop.w_in.grad[0, :, 64:], dense.critic[0].weight.grad.T, atol=1e-5, rtol=1e-4
+    # Perturb every weight so that no gradient is zero by construction (fresh critic/actor
+    # heads are tiny) and ratios and values fall on both sides of the clip range.
+    gen = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        for p in pop.parameters():
+            p.add_(0.3 * torch.randn(p.shape, generator=gen))
+    s = late_state(name, n=40)
+    codes = torch.from_numpy(cell_codes(s).reshape(2, 40, -1))  # member k plays seat k
+    n = codes.shape[1]
+    logits, value = pop(codes)
+    act = torch.randint(0, 6, (2, n), generator=gen)
+    logp = torch.log_softmax(logits, -1).gather(-1, act[..., None])[..., 0]
+    batch = Minibatch(
+        codes,
+        act,
+        logp + 0.3 * torch.randn(2, n, generator=gen),
+        torch.randn(2, n, generator=gen),
+        value + torch.randn(2, n, generator=gen),
+        value + 0.3 * torch.randn(2, n, generator=gen),
     )
+    pop.ppo_grads(batch, config)
+    obs = observe(s)
+    for k in range(2):
+        dense = pop.member(k)
+        member_batch = Minibatch(*(x[k] for x in batch))
+        _dense_ppo_loss(dense, obs[k], member_batch, config).backward()
+        actor = [m for m in dense.actor if isinstance(m, torch.nn.Linear)]
+        critic = [m for m in dense.critic if isinstance(m, torch.nn.Linear)]
+        h = actor[0].out_features
+        close = dict(atol=1e-6, rtol=1e-4)
+        torch.testing.assert_close(pop.w_in.grad[k, :, :h], actor[0].weight.grad.T, **close)
+        torch.testing.assert_close(pop.w_in.grad[k, :, h:], critic[0].weight.grad.T, **close)
+        torch.testing.assert_close(pop.b_in.grad[k, 0, :h], actor[0].bias.grad, **close)
+        torch.testing.assert_close(pop.b_in.grad[k, 0, h:], critic[0].bias.grad, **close)
+        for i, (w, b) in enumerate(zip(pop.w_hidden, pop.b_hidden, strict=True)):
+            for side, linears in ((0, actor), (1, critic)):
+                j = side * pop.k + k
+                torch.testing.assert_close(w.grad[j], linears[i + 1].weight.grad.T, **close)
+                torch.testing.assert_close(b.grad[j, 0], linears[i + 1].bias.grad, **close)
+        torch.testing.assert_close(pop.w_actor.grad[k], actor[-1].weight.grad.T, **close)
+        torch.testing.assert_close(pop.b_actor.grad[k, 0], actor[-1].bias.grad, **close)
+        torch.testing.assert_close(pop.w_critic.grad[k], critic[-1].weight.grad.T, **close)
+        torch.testing.assert_close(pop.b_critic.grad[k, 0], critic[-1].bias.grad, **close)
+
+    # Split over three threads, the parts' gradients sum to the whole minibatch's.
+    monkeypatch.setattr(ppo, "MIN_SAMPLES_PER_THREAD", 1)
+    whole = pop.flat_grad.clone()
+    shards = [pop] + [pop.grad_shard() for _ in range(2)]
+    with ThreadPoolExecutor(2) as pool:
+        _minibatch_grads(shards, pool, batch, config)
+    torch.testing.assert_close(pop.flat_grad, whole, atol=1e-7, rtol=1e-5)
 
 
 def test_member_starts_as_the_actor_critic_of_its_seed():

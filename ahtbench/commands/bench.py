@@ -43,7 +43,7 @@ def register(subparsers) -> None:
 
     tr = kinds.add_parser(
         "train",
-        help="PPO self-play env-steps/s with the default config",
+        help="PPO self-play env-steps/s with the default config (or another batch shape)",
         description="Train self-play PPO with the default config for a number of env steps and "
         "report the rate, updates included, and the mean return of the last episodes.",
     )
@@ -60,6 +60,12 @@ def register(subparsers) -> None:
         help="self-play agents trained side by side in one batched network; the rate counts "
         "the env steps of all of them (default: 1)",
     )
+    for name, what in (
+        ("games", "games per agent played in parallel"),
+        ("rollout-steps", "steps per game between updates"),
+        ("minibatches", "minibatches per pass over a rollout"),
+    ):
+        tr.add_argument(f"--{name}", type=int, help=f"{what} (default: the trainer's)")
     tr.add_argument("--json", type=Path, metavar="PATH", help="write the figures as JSON")
     tr.set_defaults(run=run_train)
 
@@ -117,10 +123,25 @@ def run_train(args: argparse.Namespace) -> int:
     from ahtbench.errors import UserError
     from ahtbench.train.ppo import PPOConfig, train
 
-    if args.steps < 1 or args.members < 1:
-        raise UserError("--steps and --members must be positive")
+    shape = {
+        name: getattr(args, name) if getattr(args, name) is not None else getattr(PPOConfig, name)
+        for name in ("games", "rollout_steps", "minibatches")
+    }
+
+    if min(args.steps, args.members, args.threads, *shape.values()) < 1:
+        raise UserError(
+            "--steps, --members, --threads, --games, --rollout-steps and --minibatches must be "
+            "positive"
+        )
+    if shape["minibatches"] > 2 * shape["games"] * shape["rollout_steps"]:
+        raise UserError("--minibatches is larger than the samples of one rollout")
     torch.set_num_threads(args.threads)
-    config = PPOConfig(layout=get_layout(args.layout).name, env_steps=args.steps, seed=args.seed)
+    config = PPOConfig(
+        layout=get_layout(args.layout).name,
+        env_steps=args.steps,
+        seed=args.seed,
+        **shape,
+    )
     console = Console()
     with console.status(f"training self-play PPO for {config.updates} updates"):
         result = train(config, members=args.members)
@@ -134,6 +155,9 @@ def run_train(args: argparse.Namespace) -> int:
         "final_return": returns[-1] if returns else None,
         "layout": config.layout,
         "threads": args.threads,
+        "games": config.games,
+        "rollout_steps": config.rollout_steps,
+        "minibatches": config.minibatches,
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
     }
     console.print(

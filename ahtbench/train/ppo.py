@@ -10,22 +10,35 @@ A population of K agents is one batched network (weights stacked on a leading K 
 with batched matrix products), so K agents cost one Python loop, not K. Adam is elementwise, so one
 Adam over the stacked weights is K independent Adams; gradient norms are clipped per agent.
 
-The whole algorithm reads top to bottom in `train`; the rest are its parts.
+Where the time goes (CPU): at 1,024 samples a minibatch, torch's per-operation cost rivals the
+arithmetic, so the update avoids operations: the backward pass is written out by hand
+(`PopulationNet.ppo_grads`, checked against autograd in the tests), all weights and all gradients
+are one flat buffer each (one fused Adam, one clipping pass), and the first layer looks up rows
+instead of multiplying mostly-zero inputs. Minibatches of several thousand samples (a population)
+are split over `torch.get_num_threads()` threads; smaller ones stay on one, where the GIL between
+operations made two threads slower.
+
+The whole algorithm reads top to bottom in `_train`; the rest are its parts.
 """
 
 from __future__ import annotations
 
+import copy
 import csv
 import dataclasses
 import json
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from ahtbench import nets
 from ahtbench.overcooked import engine
@@ -34,6 +47,7 @@ from ahtbench.overcooked.layouts import get_layout
 from ahtbench.overcooked.observe import cell_codes, encoding_table, observation_shape
 
 URGENCY = 25  # the urgency channel of the observation
+MIN_SAMPLES_PER_THREAD = 1024
 
 
 @dataclass(frozen=True)
@@ -69,6 +83,78 @@ class PPOConfig:
     @property
     def updates(self) -> int:
         return max(1, self.env_steps // (self.games * self.rollout_steps))
+
+
+class Minibatch(NamedTuple):
+    """N samples per member: (K, N, H*W) cell codes, and (K, N) actions, their log-probabilities
+    when played, advantages, returns and value estimates."""
+
+    codes: torch.Tensor
+    act: torch.Tensor
+    logp: torch.Tensor
+    adv: torch.Tensor
+    ret: torch.Tensor
+    val: torch.Tensor
+
+
+class _Tables(NamedTuple):
+    """What the forward pass reads that depends on the weights only (`precompute`)."""
+
+    rows: torch.Tensor
+    """(K*HW*codes, 2h) the first layer's output for each (member, cell, code)"""
+    delta: torch.Tensor
+    """(K*HW*codes, 2h) the same less the row of the cell's base code"""
+    base_sum: torch.Tensor
+    """(K, 2h) the base codes' rows summed, plus the bias"""
+    b_in: torch.Tensor
+    """(K, 2h) the first layer's bias"""
+    urgency: torch.Tensor
+    """(K, 2h) the urgency channel's weights summed over cells"""
+    w_head: torch.Tensor
+    b_head: torch.Tensor
+    """the output layers (`_heads`)"""
+
+
+class _ChangedCells(NamedTuple):
+    """The cells whose code differs from their base code, as embedding-bag lookups."""
+
+    urgent: torch.Tensor
+    """(K, N, 1) 1.0 where the urgency layer is on"""
+    rows: torch.Tensor
+    """(M,) row of `precompute`'s delta table for each changed cell"""
+    sample: torch.Tensor
+    """(M,) ascending k * N + n: the sample each changed cell belongs to"""
+    offsets: torch.Tensor
+    """(K * N,) where each sample's lookups start"""
+
+
+def _tanh_(x: torch.Tensor) -> torch.Tensor:
+    """tanh in place, as 2 / (1 + exp(-2x)) - 1: about twice as fast as torch.tanh on CPU."""
+    return x.mul_(-2.0).exp_().add_(1.0).reciprocal_().mul_(2.0).sub_(1.0)
+
+
+def _tanh_grad(y: torch.Tensor) -> torch.Tensor:
+    """d tanh / dx at y = tanh(x): 1 - y^2."""
+    return torch.addcmul(_ONE, y, y, value=-1.0)
+
+
+_ONE = torch.ones(())
+
+
+def _log_softmax(logits: torch.Tensor, dim: int = -1) -> torch.Tensor:
+    """log_softmax (torch's kernel is slow for 6 actions)."""
+    shifted = logits - logits.amax(dim, keepdim=True)
+    return shifted.sub_(shifted.exp().sum(dim, keepdim=True).log_())
+
+
+def _group_order(keys: torch.Tensor) -> torch.Tensor:
+    """An order that groups equal nonnegative keys (numpy's radix sort on 16-bit digits)."""
+    k = keys.numpy()
+    if k.size == 0 or k.max() < 1 << 16:
+        return torch.from_numpy(np.argsort(k.astype(np.uint16), kind="stable"))
+    low = np.argsort((k & 0xFFFF).astype(np.uint16), kind="stable")
+    high = np.argsort((k[low] >> 16).astype(np.uint16), kind="stable")
+    return torch.from_numpy(low[high])
 
 
 class PopulationNet(nn.Module):
@@ -148,64 +234,201 @@ class PopulationNet(nn.Module):
         self.register_buffer(
             "base", torch.as_tensor(np.asarray(base_codes, np.int64)), persistent=False
         )
+        self._cells = torch.arange(self.n_cells)
+        self._row_offsets = torch.arange(self.k * self.n_cells).view(self.k, 1, -1) * self.n_plain
+        # All weights, and all gradients, live in one flat buffer each (the parameters are views
+        # into them), so that Adam and gradient clipping are a few whole-buffer operations.
+        flat = torch.cat([p.detach().reshape(-1) for p in self.parameters()])
+        self._bind(flat, torch.zeros_like(flat))
 
-    def precompute(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The first layer's lookup rows (K*HW*codes, 2h), base sum (K, 1, 2h) and urgency
-        weights (K, 1, 2h). Depends on the weights only: compute once per rollout."""
-        k = self.k
-        w = self.w_in.reshape(k * self.n_cells, -1, self.w_in.shape[-1])  # (K*HW, 26, 2h)
+    def _bind(self, flat: torch.Tensor, flat_grad: torch.Tensor) -> None:
+        self.flat, self.flat_grad = flat, flat_grad
+        offset = 0
+        for p in self.parameters():
+            p.data = flat[offset : offset + p.numel()].view(p.shape)
+            p.grad = flat_grad[offset : offset + p.numel()].view(p.shape)
+            offset += p.numel()
+
+    def grad_shard(self) -> PopulationNet:
+        """A net on the same weights (the same memory) with a gradient buffer of its own, to
+        compute the gradient of part of a minibatch on another thread."""
+        shard = copy.deepcopy(self)
+        shard._bind(self.flat, torch.zeros_like(self.flat_grad))
+        return shard
+
+    def precompute(self) -> _Tables:
+        """What depends on the weights only: compute once per rollout, once per minibatch."""
+        k, w = self.k, self.w_in.detach()
+        w = w.reshape(k * self.n_cells, -1, w.shape[-1])  # (K*HW, 26, 2h)
         rows = torch.matmul(self.table, w).reshape(k, self.n_cells, self.n_plain, -1)
-        base_rows = rows[:, torch.arange(self.n_cells), self.base]  # (K, HW, 2h)
+        base_rows = rows[:, self._cells, self.base]  # (K, HW, 2h)
         delta = (rows - base_rows[:, :, None]).reshape(-1, rows.shape[-1])
-        urgency = w.reshape(k, self.n_cells, -1, w.shape[-1])[:, :, URGENCY].sum(1, keepdim=True)
-        return delta, base_rows.sum(1, keepdim=True) + self.b_in, urgency
+        urgency = w.reshape(k, self.n_cells, -1, w.shape[-1])[:, :, URGENCY].sum(1)
+        b_in = self.b_in.detach()[:, 0]
+        return _Tables(
+            rows.reshape(-1, rows.shape[-1]), delta, base_rows.sum(1) + b_in, b_in, urgency,
+            *self._heads(),
+        )  # fmt: skip
 
-    def _hidden(self, codes: torch.Tensor, pre=None) -> torch.Tensor:
-        """(K, N, HW) codes -> (2K, N, h) last hidden activations (actor members first)."""
+    def _changed_cells(self, codes: torch.Tensor) -> _ChangedCells:
         k, n, hw = codes.shape
-        delta, base_sum, urgency = self.precompute() if pre is None else pre
-        urgent = codes[:, :, :1] >= self.n_plain  # (K, N, 1): urgency is on in every cell or none
-        plain = codes - urgent * self.n_plain
-        ki, ni, ci = torch.nonzero(plain != self.base, as_tuple=True)
-        rows = delta.index_select(0, (ki * hw + ci) * self.n_plain + plain[ki, ni, ci])
-        x = torch.zeros(k * n, delta.shape[-1]).index_add(0, ki * n + ni, rows).reshape(k, n, -1)
-        x = torch.tanh(x + base_sum + urgent * urgency)  # (K, N, 2h)
+        urgent = codes[:, :, 0] >= self.n_plain  # urgency is on in every cell or in none
+        plain = codes - urgent[..., None] * self.n_plain
+        flat = (plain != self.base).view(-1).nonzero().squeeze(1)
+        sample = flat // hw  # = k * n + sample index within member k
+        rows = ((sample // n) * hw + flat % hw) * self.n_plain + plain.view(-1)[flat]
+        counts = torch.bincount(sample, minlength=k * n)
+        return _ChangedCells(urgent[..., None].float(), rows, sample, counts.cumsum(0) - counts)
+
+    def _layers(
+        self, codes: torch.Tensor, pre: _Tables | None, sparse: bool
+    ) -> tuple[_ChangedCells | None, list[torch.Tensor]]:
+        """Every layer's activations: (K, N, 2h) first (actor and critic side by side), then
+        (2K, N, h) per hidden layer and (2K, 6, N) outputs, transposed (BLAS is several times
+        faster at that shape; the critic members' value is in row 0).
+
+        `sparse` looks up only the changed cells (`_changed_cells`, which the backward pass
+        needs); otherwise every cell's row is looked up, fewer operations for small batches."""
+        k, n, hw = codes.shape
+        pre = self.precompute() if pre is None else pre
+        if sparse:
+            changed = self._changed_cells(codes)
+            x = F.embedding_bag(changed.rows, pre.delta, changed.offsets, mode="sum")
+            x = x.view(k, n, -1).add_(pre.base_sum[:, None])
+            urgent = changed.urgent
+        else:
+            changed = None
+            urgent = (codes[:, :, :1] >= self.n_plain).float()
+            rows = codes - (urgent * self.n_plain).long() + self._row_offsets
+            x = F.embedding_bag(rows.view(k * n, hw), pre.rows, mode="sum")
+            x = x.view(k, n, -1).add_(pre.b_in[:, None])
+        x.addcmul_(urgent, pre.urgency[:, None])
+        acts = [_tanh_(x)]
         x = torch.cat(x.chunk(2, dim=-1))  # (2K, N, h)
         for w_h, b_h in zip(self.w_hidden, self.b_hidden, strict=True):
-            x = torch.tanh(torch.baddbmm(b_h, x, w_h))
-        return x
+            acts.append(x)
+            x = _tanh_(torch.baddbmm(b_h.detach(), x, w_h.detach()))
+        acts.append(x)
+        acts.append(torch.baddbmm(pre.b_head, pre.w_head, x.transpose(1, 2)))
+        return changed, acts
 
+    def _heads(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Actor and critic output layers as one transposed batch: (2K, 6, h) weights and
+        (2K, 6, 1) biases, the critic's in row 0."""
+        pad = self.w_actor.shape[-1] - 1
+        w = torch.cat([self.w_actor.detach(), F.pad(self.w_critic.detach(), (0, pad))])
+        b = torch.cat([self.b_actor.detach(), F.pad(self.b_critic.detach(), (0, pad))])
+        return w.transpose(1, 2), b.transpose(1, 2)
+
+    @torch.no_grad()
     def forward(self, codes: torch.Tensor, pre=None) -> tuple[torch.Tensor, torch.Tensor]:
-        """(K, N, H*W) int64 cell codes -> ((K, N, 6) logits, (K, N) values).
+        """(K, N, H*W) int64 cell codes -> ((K, N, 6) logits, (K, N) values); no autograd (the
+        update computes its gradients itself, `ppo_grads`).
 
         `pre` is `precompute()`'s result, to reuse while the weights do not change."""
-        x = self._hidden(codes, pre)
-        logits = torch.baddbmm(self.b_actor, x[: self.k], self.w_actor)
-        value = torch.baddbmm(self.b_critic, x[self.k :], self.w_critic)
-        return logits, value.squeeze(-1)
+        out = self._layers(codes, pre, sparse=False)[1][-1]
+        return out[: self.k].transpose(1, 2), out[self.k :, 0]
 
     def logits(self, codes: torch.Tensor, pre=None) -> torch.Tensor:
         return self.forward(codes, pre)[0]
 
-    def grad_sq_norms(self) -> torch.Tensor:
-        """(K,) squared gradient norm of each member."""
-        total = torch.zeros(self.k)
-        for p in self.parameters():
-            if p.grad is not None:
-                total += (
-                    p.grad.pow(2)
-                    .reshape(-1, self.k, *p.shape[1:])
-                    .transpose(0, 1)
-                    .reshape(self.k, -1)
-                    .sum(1)
-                )
-        return total
+    @torch.no_grad()
+    def ppo_grads(
+        self, batch: Minibatch, config: PPOConfig, total: int | None = None
+    ) -> torch.Tensor:
+        """Write into every parameter's `.grad` the gradient of the PPO loss of `batch` (its
+        advantages already normalised), summed over members; each member's loss is a sum over
+        its N samples divided by `total` (default N: the mean), so the parts of a minibatch sum
+        to the whole. Returns (3, K) policy loss, value loss and entropy, likewise.
 
-    def scale_grads(self, scale: torch.Tensor) -> None:
-        for p in self.parameters():
-            if p.grad is not None:
-                g = p.grad.view(-1, self.k, *p.shape[1:])
-                g.mul_(scale.reshape(1, self.k, *([1] * (p.dim() - 1))))
+        The backward pass is written out by hand: for a net this small, autograd's bookkeeping
+        costs more than the arithmetic. `tests/test_ppo.py` checks it against autograd on the
+        dense networks."""
+        k, n, _ = batch.codes.shape
+        total = n if total is None else total
+        pre = self.precompute()
+        changed, acts = self._layers(batch.codes, pre, sparse=True)
+        out = acts[-1]  # (2K, 6, N)
+        logits, value = out[:k], out[k:, 0]
+        logp_all = _log_softmax(logits, dim=1)
+        p = logp_all.exp()
+        ratio = torch.exp(logp_all.gather(1, batch.act[:, None])[:, 0] - batch.logp)
+        adv = batch.adv
+        surr = ratio * adv
+        surr_clipped = ratio.clamp(1 - config.clip, 1 + config.clip) * adv
+        policy_loss = -torch.min(surr, surr_clipped).sum(1) / total
+        entropy = -(p * logp_all).sum(1)
+        v_clipped = batch.val + (value - batch.val).clamp(-config.clip, config.clip)
+        err, err_clipped = value - batch.ret, v_clipped - batch.ret
+        loss_v, loss_v_clipped = err.square(), err_clipped.square()
+        value_loss = 0.5 * torch.max(loss_v, loss_v_clipped).sum(1) / total
+
+        # d loss / d logits: the clipped surrogate passes gradient where it is the smaller
+        # (ties count fully, as the clamp's gradient is 1 inside the range), entropy's is
+        # p (log p + H).
+        g_logp = (surr <= surr_clipped) * surr * (-1.0 / total)
+        g_out = torch.zeros_like(out)
+        g_logits = g_out[:k]
+        torch.mul(p, logp_all + entropy[:, None], out=g_logits)
+        g_logits.mul_(config.ent_coef / total).sub_(g_logp[:, None] * p)
+        g_logits.scatter_add_(1, batch.act[:, None], g_logp[:, None])
+        # d loss / d value: torch.max splits ties in half; the clipped value's gradient is zero
+        # outside the clip range.
+        inside = (value - batch.val).abs() <= config.clip
+        g_clipped = err_clipped * inside
+        g_value = torch.where(
+            loss_v > loss_v_clipped,
+            err,
+            torch.where(loss_v < loss_v_clipped, g_clipped, 0.5 * (err + g_clipped)),
+        )
+        g_out[k:, 0] = g_value * (config.vf_coef / total)
+
+        w_head = pre.w_head
+        g_w_head = torch.bmm(g_out, acts[-2]).transpose(1, 2)  # (2K, h, 6)
+        g_b_head = g_out.sum(2)[:, None]  # (2K, 1, 6)
+        self.w_actor.grad.copy_(g_w_head[:k])
+        self.b_actor.grad.copy_(g_b_head[:k])
+        self.w_critic.grad.copy_(g_w_head[k:, :, :1])
+        self.b_critic.grad.copy_(g_b_head[k:, :, :1])
+        g = torch.bmm(g_out.transpose(1, 2), w_head)  # (2K, N, h)
+        for i in reversed(range(len(self.w_hidden))):
+            g.mul_(_tanh_grad(acts[i + 2]))
+            torch.bmm(acts[i + 1].transpose(1, 2), g, out=self.w_hidden[i].grad)
+            torch.sum(g, 1, keepdim=True, out=self.b_hidden[i].grad)
+            g = torch.bmm(g, self.w_hidden[i].detach().transpose(1, 2))
+        g = torch.cat(g.chunk(2), dim=-1).mul_(_tanh_grad(acts[0]))  # (K, N, 2h)
+        self._first_layer_grads(g, changed)
+        return torch.stack([policy_loss, value_loss, entropy.sum(1) / total])
+
+    def _first_layer_grads(self, g: torch.Tensor, changed: _ChangedCells) -> None:
+        """Gradients of w_in and b_in from g = d loss / d first pre-activation (K, N, 2h)."""
+        k, n, h2 = g.shape
+        g_bias = g.sum(1)  # (K, 2h): reaches every base row, and the bias
+        g_urgency = (changed.urgent * g).sum(1)
+        # d / d delta rows: the sum of g over the samples that looked each row up, as one
+        # embedding bag over g with the lookups grouped by row.
+        order = _group_order(changed.rows)
+        per_row = torch.bincount(changed.rows, minlength=k * self.n_cells * self.n_plain)
+        g_delta = F.embedding_bag(
+            changed.sample[order], g.view(k * n, h2), per_row.cumsum(0) - per_row, mode="sum"
+        ).view(k, self.n_cells, self.n_plain, h2)
+        g_delta[:, self._cells, self.base] += g_bias[:, None] - g_delta.sum(2)
+        g_w = self.w_in.grad.view(k * self.n_cells, -1, h2)
+        torch.matmul(self.table.T, g_delta.view(k * self.n_cells, self.n_plain, h2), out=g_w)
+        g_w.view(k, self.n_cells, -1, h2)[:, :, URGENCY] += g_urgency[:, None]
+        self.b_in.grad.copy_(g_bias[:, None])
+
+    def clip_grads(self, max_norm: float) -> None:
+        """Scale each member's gradient so that its global norm is at most max_norm."""
+        if self.k == 1:
+            norm = torch.linalg.vector_norm(self.flat_grad)
+            self.flat_grad.mul_((max_norm / (norm + 1e-6)).clamp_(max=1.0))
+            return
+        grads = [p.grad.view(-1, self.k, p[0].numel()) for p in self.parameters()]
+        sq = sum(torch.linalg.vector_norm(g, dim=(0, 2)).square_() for g in grads)
+        scale = (max_norm / (sq.sqrt_() + 1e-6)).clamp_(max=1.0)
+        for g in grads:
+            g.mul_(scale[:, None])
 
     def member(self, k: int) -> nets.ActorCritic:
         """Member k as a standalone `nets.ActorCritic` (a copy)."""
@@ -303,6 +526,35 @@ def train(
             games in progress) every `save_every_s` seconds; a run that finds this file resumes
             from it and continues exactly as if never stopped. The file is removed at the end.
     """
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # the update runs one thread per core itself, see _minibatch_grads
+    try:
+        # OpenMP's thread count is per thread: the pool's threads must be told too.
+        pool = (
+            ThreadPoolExecutor(threads - 1, initializer=torch.set_num_threads, initargs=(1,))
+            if threads > 1
+            else None
+        )
+        with pool or nullcontext():
+            return _train(
+                config,
+                members,
+                gammas,
+                seeds,
+                partners,
+                on_update,
+                resume_file,
+                save_every_s,
+                threads,
+                pool,
+            )
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _train(
+    config, members, gammas, seeds, partners, on_update, resume_file, save_every_s, threads, pool
+) -> TrainResult:
     torch.manual_seed(config.seed)
     gen = torch.Generator().manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
@@ -315,7 +567,9 @@ def train(
         raise ValueError(f"need {k} seeds and gammas, got {len(seeds)} and {len(gamma)}")
     base_codes = engine.rules(layout).initial_cells
     net = PopulationNet(policy_config, seeds, base_codes)
-    optimizer = torch.optim.Adam(net.parameters(), lr=config.lr, eps=1e-5)
+    net.flat.grad = net.flat_grad  # one fused Adam over the flat buffer, see PopulationNet
+    optimizer = torch.optim.Adam([net.flat], lr=config.lr, eps=1e-5, fused=True)
+    shards = [net] + [net.grad_shard() for _ in range(threads - 1)]
 
     g = config.games
     if partners is not None and g % partners.net.k:
@@ -388,7 +642,7 @@ def train(
             with torch.no_grad():
                 logits, value = net(x, pre)
                 action = _sample(logits, gen)
-                logp = torch.log_softmax(logits, -1).gather(-1, action[..., None])[..., 0]
+                logp = _log_softmax(logits).gather(-1, action[..., None])[..., 0]
             act_buf[t], logp_buf[t], val_buf[t] = action, logp, value
             a = action.numpy()
             if partners is None:
@@ -440,35 +694,17 @@ def train(
             x.transpose(0, 1).reshape(k, n, *x.shape[3:])
             for x in (obs_buf, act_buf, logp_buf, adv, ret, val_buf[:t_steps])
         )
-        stats = []
+        stats = torch.zeros(3)
         for _ in range(config.epochs):
             order = torch.randperm(n, generator=gen)
             for idx in order.chunk(config.minibatches):
-                logits, value = net(b_obs[:, idx])
-                logp_all = torch.log_softmax(logits, -1)
-                logp = logp_all.gather(-1, b_act[:, idx, None])[..., 0]
-                ratio = torch.exp(logp - b_logp[:, idx])
-                a = b_adv[:, idx]
+                batch = Minibatch(*(x[:, idx] for x in (b_obs, b_act, b_logp, b_adv, b_ret, b_val)))
+                a = batch.adv
                 a = (a - a.mean(1, keepdim=True)) / (a.std(1, keepdim=True) + 1e-8)
-                policy_loss = -torch.min(
-                    ratio * a, ratio.clamp(1 - config.clip, 1 + config.clip) * a
-                ).mean(1)
-                v_old = b_val[:, idx]
-                v_clipped = v_old + (value - v_old).clamp(-config.clip, config.clip)
-                value_loss = 0.5 * torch.max(
-                    (value - b_ret[:, idx]) ** 2, (v_clipped - b_ret[:, idx]) ** 2
-                ).mean(1)
-                entropy = -(logp_all.exp() * logp_all).sum(-1).mean(1)
-                loss = (policy_loss + config.vf_coef * value_loss - config.ent_coef * entropy).sum()
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                _clip_per_member(net, config.max_grad_norm)
+                stats += _minibatch_grads(shards, pool, batch._replace(adv=a), config).mean(1)
+                net.clip_grads(config.max_grad_norm)
                 optimizer.step()
-                stats.append(
-                    (policy_loss.mean().item(), value_loss.mean().item(), entropy.mean().item())
-                )
-
-        mean_stats = np.mean(stats, axis=0)
+        mean_stats = (stats / (config.epochs * config.minibatches)).tolist()
         row = {
             "update": update + 1,
             "env_steps": env_steps,
@@ -509,6 +745,29 @@ def train(
     )
 
 
+def _minibatch_grads(
+    shards: list[PopulationNet], pool: ThreadPoolExecutor | None, batch: Minibatch, config
+) -> torch.Tensor:
+    """The gradient of one minibatch into shards[0]'s buffer, its parts computed side by side on
+    threads (torch releases the GIL inside each operation); returns `ppo_grads`' (3, K)."""
+    k, n, _ = batch.codes.shape
+    # A thread pays off once its part is large (measured: 1.3x for two parts of 1024 samples,
+    # slower for two of 512, where the operations are small and the GIL is busy between them).
+    shards = shards[: max(1, min(len(shards), k * n // MIN_SAMPLES_PER_THREAD))]
+    bounds = np.linspace(0, n, len(shards) + 1).astype(int).tolist()
+    parts = [
+        Minibatch(*(x[:, a:b] for x in batch)) for a, b in zip(bounds, bounds[1:], strict=False)
+    ]
+    futures = [
+        pool.submit(s.ppo_grads, p, config, n) for s, p in zip(shards[1:], parts[1:], strict=True)
+    ]
+    stats = shards[0].ppo_grads(parts[0], config, n)
+    for shard, future in zip(shards[1:], futures, strict=True):
+        stats += future.result()
+        shards[0].flat_grad += shard.flat_grad
+    return stats
+
+
 def _atomic_save(path: Path, obj) -> None:
     """Write then rename, so an interruption never leaves half a file."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -527,12 +786,6 @@ def _partner_actions(
         a = _sample(pool.net.logits(x, pool.pre), gen).reshape(-1).numpy()
     acts = torch.rand(len(obs), generator=gen).numpy() < speed
     return np.where(acts, a, Action.STAY)
-
-
-def _clip_per_member(net: PopulationNet, max_norm: float) -> None:
-    """Scale each agent's gradient so that its global norm is at most max_norm."""
-    norm = net.grad_sq_norms().sqrt()
-    net.scale_grads((max_norm / (norm + 1e-6)).clamp(max=1.0))
 
 
 def save_curve(path: str | Path, curve: list[dict]) -> None:
