@@ -114,9 +114,9 @@ def _save(
 
 
 # Self-play agents train in batched groups of at most this many: on 2 cores the rate is about
-# that of one batch of all of them (19.6k env steps/s in all at 8 members, 18.6k at 35:
-# `ahtbench bench train --members K`), with a fraction of the memory, and each group's agents
-# are saved as soon as it finishes.
+# that of one batch of all of them (25.2k env steps/s in all at 8 members, 22.8k at 35:
+# `ahtbench bench train --members K --threads 2`), with a fraction of the memory, and each
+# group's agents are saved as soon as it finishes.
 POPULATION_GROUP = 8
 
 
