@@ -178,6 +178,25 @@ def test_best_response_trains_against_a_partner_pool():
     assert result.net.k == 1 and len(result.curve) == TINY.updates
 
 
+def test_each_game_is_played_by_the_partner_drawn_for_it():
+    layout = LAYOUTS["cramped_room"]
+    config = nets.PolicyConfig(observation_shape(layout))
+    members = [nets.ActorCritic(config, seed=s) for s in (10, 11)]
+    for k, member in enumerate(members):  # member k always plays action k + 1
+        with torch.no_grad():
+            last = member.actor[-1]
+            last.weight.zero_()
+            last.bias.copy_(torch.full((6,), -1e4))
+            last.bias[k + 1] = 0.0
+    pool = PartnerPool(members, "cramped_room")
+    obs = cell_codes(engine.reset(layout, 8, 0))[1]
+    gen = torch.Generator().manual_seed(0)
+    for seed in (1, 2):
+        order = np.random.default_rng(seed).permutation(8)
+        a = ppo._partner_actions(pool, obs, order, np.ones(8), gen)
+        assert (a[order[:4]] == 1).all() and (a[order[4:]] == 2).all()
+
+
 def test_games_must_split_evenly_over_partners():
     layout = LAYOUTS["cramped_room"]
     config = nets.PolicyConfig(observation_shape(layout))

@@ -519,8 +519,9 @@ def train(
         members: K, agents trained side by side (self-play only).
         gammas: (K,) discount per agent (H_gamma); default config.gamma for all.
         seeds: (K,) initialisation seeds; default config.seed + k.
-        partners: if given, train one agent as best response: in every game it takes a random
-            seat and a partner member plays the other, acting with a speed drawn from the pool.
+        partners: if given, train one agent as best response: in every game and episode it
+            takes a random seat and a partner member drawn at random plays the other (each
+            member plays the same number of games), acting with a speed drawn from the pool.
         on_update: called after every update with that update's row of the learning curve.
         resume_file: where to keep the run's whole state (weights, optimizer, random generators,
             games in progress) every `save_every_s` seconds; a run that finds this file resumes
@@ -590,6 +591,7 @@ def _train(
     games = np.arange(n_games)
     learner_seat = rng.integers(0, 2, n_games)
     partner_speed = rng.choice(partners.speeds, n_games) if partners is not None else None
+    partner_games = rng.permutation(n_games) if partners is not None else None
     episode_return = np.zeros(n_games)
     curve: list[dict] = []
     env_steps = 0
@@ -610,7 +612,7 @@ def _train(
         gen.set_state(saved["gen"])
         torch.set_rng_state(saved["torch_rng"])
         rng.bit_generator.state = saved["rng"]
-        state, learner_seat, partner_speed = saved["games"]
+        state, learner_seat, partner_speed, partner_games = saved["games"]
         obs = cell_codes(state)
         episode_return, curve, env_steps = (
             saved["episode_return"],
@@ -651,7 +653,7 @@ def _train(
                 joint = np.empty((n_games, 2), np.int64)
                 joint[games, learner_seat] = a[0]
                 joint[games, 1 - learner_seat] = _partner_actions(
-                    partners, obs[1 - learner_seat, games], partner_speed, gen
+                    partners, obs[1 - learner_seat, games], partner_games, partner_speed, gen
                 )
             state, reward, shaped, done = engine.step(state, joint)
             episode_return += reward
@@ -672,6 +674,7 @@ def _train(
                 learner_seat = rng.integers(0, 2, n_games)
                 if partners is not None:
                     partner_speed = rng.choice(partners.speeds, n_games)
+                    partner_games = rng.permutation(n_games)
             obs = cell_codes(state)
             env_steps += g  # per agent
         with torch.no_grad():
@@ -729,7 +732,7 @@ def _train(
                     "gen": gen.get_state(),
                     "torch_rng": torch.get_rng_state(),
                     "rng": rng.bit_generator.state,
-                    "games": (state, learner_seat, partner_speed),
+                    "games": (state, learner_seat, partner_speed, partner_games),
                     "episode_return": episode_return,
                     "curve": curve,
                     "env_steps": env_steps,
@@ -777,13 +780,23 @@ def _atomic_save(path: Path, obj) -> None:
 
 
 def _partner_actions(
-    pool: PartnerPool, obs: np.ndarray, speed: np.ndarray, gen: torch.Generator
+    pool: PartnerPool,
+    obs: np.ndarray,
+    partner_games: np.ndarray,
+    speed: np.ndarray,
+    gen: torch.Generator,
 ) -> np.ndarray:
-    """Actions of the partner in every game: game i is played by member i * M // G."""
+    """Actions of the partner in every game.
+
+    `partner_games` is a permutation of the G games, drawn anew every episode: member j of the
+    M partners plays games partner_games[j * G/M : (j + 1) * G/M], so each game's partner is
+    drawn at random from the pool and each member plays the same number of games (one batch).
+    """
     m = pool.net.k
-    x = torch.from_numpy(np.ascontiguousarray(obs).reshape(m, len(obs) // m, -1))
+    x = torch.from_numpy(np.ascontiguousarray(obs[partner_games]).reshape(m, len(obs) // m, -1))
     with torch.no_grad():
-        a = _sample(pool.net.logits(x, pool.pre), gen).reshape(-1).numpy()
+        a = np.empty(len(obs), np.int64)
+        a[partner_games] = _sample(pool.net.logits(x, pool.pre), gen).reshape(-1).numpy()
     acts = torch.rand(len(obs), generator=gen).numpy() < speed
     return np.where(acts, a, Action.STAY)
 
