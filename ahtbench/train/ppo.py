@@ -133,12 +133,9 @@ def _tanh_(x: torch.Tensor) -> torch.Tensor:
     return x.mul_(-2.0).exp_().add_(1.0).reciprocal_().mul_(2.0).sub_(1.0)
 
 
-def _tanh_grad(y: torch.Tensor) -> torch.Tensor:
-    """d tanh / dx at y = tanh(x): 1 - y^2."""
-    return torch.addcmul(_ONE, y, y, value=-1.0)
-
-
-_ONE = torch.ones(())
+def _tanh_backward(g: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """g * (1 - y^2), the gradient through y = tanh(x), in one pass (autograd's own kernel)."""
+    return torch.ops.aten.tanh_backward(g, y)
 
 
 def _log_softmax(logits: torch.Tensor, dim: int = -1) -> torch.Tensor:
@@ -392,11 +389,11 @@ class PopulationNet(nn.Module):
         self.b_critic.grad.copy_(g_b_head[k:, :, :1])
         g = torch.bmm(g_out.transpose(1, 2), w_head)  # (2K, N, h)
         for i in reversed(range(len(self.w_hidden))):
-            g.mul_(_tanh_grad(acts[i + 2]))
+            g = _tanh_backward(g, acts[i + 2])
             torch.bmm(acts[i + 1].transpose(1, 2), g, out=self.w_hidden[i].grad)
             torch.sum(g, 1, keepdim=True, out=self.b_hidden[i].grad)
             g = torch.bmm(g, self.w_hidden[i].detach().transpose(1, 2))
-        g = torch.cat(g.chunk(2), dim=-1).mul_(_tanh_grad(acts[0]))  # (K, N, 2h)
+        g = _tanh_backward(torch.cat(g.chunk(2), dim=-1), acts[0])  # (K, N, 2h)
         self._first_layer_grads(g, changed)
         return torch.stack([policy_loss, value_loss, entropy.sum(1) / total])
 
@@ -404,7 +401,7 @@ class PopulationNet(nn.Module):
         """Gradients of w_in and b_in from g = d loss / d first pre-activation (K, N, 2h)."""
         k, n, h2 = g.shape
         g_bias = g.sum(1)  # (K, 2h): reaches every base row, and the bias
-        g_urgency = (changed.urgent * g).sum(1)
+        g_urgency = torch.bmm(changed.urgent.transpose(1, 2), g)[:, 0]
         # d / d delta rows: the sum of g over the samples that looked each row up, as one
         # embedding bag over g with the lookups grouped by row.
         order = _group_order(changed.rows)
