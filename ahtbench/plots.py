@@ -71,6 +71,11 @@ def nice_ticks(lo: float, hi: float, n: int = 5) -> list[float]:
     return ticks
 
 
+def _y_label(label: str, middle: float) -> str:
+    """The y axis title, rotated, centred on the plot's height."""
+    return _text(12, middle, label, "middle", f' transform="rotate(-90 12 {_n(middle)})"')
+
+
 def _y_grid(ticks, y, left: float, right: float) -> list[str]:
     """A horizontal grid line and a label at each y tick."""
     out = []
@@ -143,15 +148,7 @@ def bar_chart(
 
     body = [_text(left, 16, title, extra=' font-weight="bold"')]
     body += _y_grid(ticks, y, left, left + group_w * len(groups))
-    body.append(
-        _text(
-            12,
-            top + plot_h / 2,
-            y_label,
-            "middle",
-            f' transform="rotate(-90 12 {_n(top + plot_h / 2)})"',
-        )
-    )
+    body.append(_y_label(y_label, top + plot_h / 2))
     for g, group in enumerate(groups):
         x0 = left + g * group_w + (group_w - len(series) * bar_w) / 2
         body.append(_text(left + (g + 0.5) * group_w, top + plot_h + 16, group, "middle"))
@@ -288,15 +285,7 @@ def line_chart(
     for t in x_ticks:
         body.append(_text(px(t), top + plot_h + 15, _tick_label(t), "middle"))
     body.append(_text(left + plot_w / 2, top + plot_h + 34, x_label, "middle"))
-    body.append(
-        _text(
-            12,
-            top + plot_h / 2,
-            y_label,
-            "middle",
-            f' transform="rotate(-90 12 {_n(top + plot_h / 2)})"',
-        )
-    )
+    body.append(_y_label(y_label, top + plot_h / 2))
     for i, s in enumerate(series):
         parts, pen_down = [], False
         for x, yv in zip(s.x, s.y, strict=True):
