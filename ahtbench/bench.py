@@ -32,7 +32,10 @@ def bench_env(layout: Layout, batch: int, steps: int, seed: int = 0) -> dict:
         if done[0]:
             state = engine.reset(layout, batch, rng)
         observe(state, out=obs)
-    return _figures("ahtbench", layout, batch, steps, time.perf_counter() - start)
+    seconds = time.perf_counter() - start
+    how = engine.implementation()  # engine.c, or the numpy code where it cannot be built
+    name = "ahtbench (C)" if how == "c" else "ahtbench (numpy)"
+    return _figures(name, layout, batch, steps, seconds) | {"implementation": how}
 
 
 def _figures(engine_name: str, layout: Layout, batch: int, steps: int, seconds: float) -> dict:

@@ -8,7 +8,7 @@ from ahtbench import nets
 from ahtbench.overcooked import engine
 from ahtbench.overcooked.layouts import LAYOUTS
 from ahtbench.overcooked.observe import cell_codes, observation_shape, observe
-from ahtbench.train import ppo
+from ahtbench.train import kernels, ppo
 from ahtbench.train.ppo import (
     Minibatch,
     PartnerPool,
@@ -31,7 +31,7 @@ def late_state(name: str, n: int = 6, steps: int = 370) -> engine.State:
 
 
 @pytest.mark.parametrize("name", LAYOUTS)
-def test_population_net_computes_each_members_actor_critic_on_the_observation(name):
+def test_population_net_computes_each_members_actor_critic_on_the_observation(name, backend):
     layout = LAYOUTS[name]
     pop = PopulationNet(
         nets.PolicyConfig(observation_shape(layout)), [1, 2], engine.rules(layout).initial_cells
@@ -72,7 +72,7 @@ def _dense_ppo_loss(model, obs, batch, config):
     logits, value = model(obs)
     logp_all = torch.log_softmax(logits, -1)
     ratio = torch.exp(logp_all.gather(-1, batch.act[:, None])[:, 0] - batch.logp)
-    adv = batch.adv  # as given: the trainer normalises them per minibatch
+    adv = (batch.adv - batch.adv.mean()) / (batch.adv.std() + 1e-8)  # per minibatch
     clip = config.clip
     policy_loss = -torch.min(ratio * adv, ratio.clamp(1 - clip, 1 + clip) * adv).mean()
     v_clipped = batch.val + (value - batch.val).clamp(-clip, clip)
@@ -82,7 +82,9 @@ def _dense_ppo_loss(model, obs, batch, config):
 
 
 @pytest.mark.parametrize("name", ["cramped_room", "counter_circuit"])
-def test_hand_written_ppo_gradients_equal_autograd_on_the_dense_networks(name, monkeypatch):
+def test_hand_written_ppo_gradients_equal_autograd_on_the_dense_networks(
+    name, backend, monkeypatch
+):
     layout = LAYOUTS[name]
     config = PPOConfig(layout=name)
     pop = PopulationNet(
@@ -96,25 +98,26 @@ def test_hand_written_ppo_gradients_equal_autograd_on_the_dense_networks(name, m
     with torch.no_grad():
         for p in pop.parameters():
             p.add_(0.3 * torch.randn(p.shape, generator=gen))
-    s = late_state(name, n=40)
-    codes = torch.from_numpy(cell_codes(s).reshape(2, 40, -1))  # member k plays seat k
+    s = late_state(name, n=300)
+    codes = torch.from_numpy(cell_codes(s).reshape(2, 300, -1))  # member k plays seat k
     n = codes.shape[1]
     logits, value = pop(codes)
     act = torch.randint(0, 6, (2, n), generator=gen)
     logp = torch.log_softmax(logits, -1).gather(-1, act[..., None])[..., 0]
-    batch = Minibatch(
+    samples = Minibatch(
         codes,
         act,
         logp + 0.3 * torch.randn(2, n, generator=gen),
-        torch.randn(2, n, generator=gen),
+        3.0 + torch.randn(2, n, generator=gen),
         value + torch.randn(2, n, generator=gen),
         value + 0.3 * torch.randn(2, n, generator=gen),
     )
-    pop.ppo_grads(batch, config)
-    obs = observe(s)
+    index = torch.randperm(n, generator=gen)[:260]  # a minibatch of two blocks and a part
+    pop.ppo_grads(samples, index, config)
+    obs = observe(s[index.numpy()])
     for k in range(2):
         dense = pop.member(k)
-        member_batch = Minibatch(*(x[k] for x in batch))
+        member_batch = Minibatch(*(x[k, index] for x in samples))
         _dense_ppo_loss(dense, obs[k], member_batch, config).backward()
         actor = [m for m in dense.actor if isinstance(m, torch.nn.Linear)]
         critic = [m for m in dense.critic if isinstance(m, torch.nn.Linear)]
@@ -135,12 +138,16 @@ def test_hand_written_ppo_gradients_equal_autograd_on_the_dense_networks(name, m
         torch.testing.assert_close(pop.b_critic.grad[k, 0], critic[-1].bias.grad, **close)
 
     # Split over three threads, the parts' gradients sum to the whole minibatch's.
-    monkeypatch.setattr(ppo, "MIN_SAMPLES_PER_THREAD", 1)
+    monkeypatch.setattr(ppo, "MIN_PART_C", 1)
+    monkeypatch.setattr(ppo, "MIN_PART_TORCH", 1)
     whole = pop.flat_grad.clone()
     shards = [pop] + [pop.grad_shard() for _ in range(2)]
+    if backend == "c":
+        kernels.set_threads(3)
     with ThreadPoolExecutor(2) as pool:
-        _minibatch_grads(shards, pool, batch, config)
-    torch.testing.assert_close(pop.flat_grad, whole, atol=1e-7, rtol=1e-5)
+        _, used = _minibatch_grads(shards, pool, samples, index, config)
+    assert len(used) == 3
+    torch.testing.assert_close(sum(s.flat_grad for s in used), whole, atol=1e-7, rtol=1e-5)
 
 
 def test_member_starts_as_the_actor_critic_of_its_seed():
@@ -251,3 +258,97 @@ def test_a_resume_file_of_another_run_is_refused(tmp_path):
 
 def _raise(row):
     raise Interrupted
+
+
+def _both_paths(monkeypatch, fn):
+    """fn() with the kernels, then with the torch code."""
+    if kernels.library() is None:
+        pytest.skip(kernels.status())
+    with_c = fn()
+    with monkeypatch.context() as m:
+        m.setattr(kernels, "library", lambda: None)
+        return with_c, fn()
+
+
+def test_the_kernels_advantages_equal_torchs(monkeypatch):
+    gen = torch.Generator().manual_seed(0)
+    reward = torch.randn(64, 3, 10, generator=gen)
+    done = (torch.rand(64, 3, 10, generator=gen) < 0.05).float()
+    value = torch.randn(65, 3, 10, generator=gen)
+    gamma = torch.tensor([0.9, 0.95, 0.99])
+    c, t = _both_paths(monkeypatch, lambda: ppo._gae(reward, done, value, gamma, 0.95))
+    torch.testing.assert_close(c, t, atol=1e-5, rtol=1e-5)
+
+
+def test_the_kernels_sample_what_torch_samples(monkeypatch):
+    logits = torch.randn(4, 500, 6, generator=torch.Generator().manual_seed(0))
+    c, t = _both_paths(monkeypatch, lambda: ppo._sample(logits, torch.Generator().manual_seed(1)))
+    assert torch.equal(c[0], t[0])
+    torch.testing.assert_close(c[1], t[1], atol=1e-5, rtol=1e-5)
+
+
+def _adam_steps(shards_per_step=2, steps=5, resume_at=None):
+    """A K = 2 population net after `steps` Adam steps on fixed random gradients (summed over
+    shards, clipped), optionally reloading the optimiser's state halfway."""
+    layout = LAYOUTS["cramped_room"]
+    pop = PopulationNet(nets.PolicyConfig(observation_shape(layout)), [0, 1])
+    shards = [pop] + [pop.grad_shard() for _ in range(shards_per_step - 1)]
+    adam = ppo._Adam(pop)
+    gen = torch.Generator().manual_seed(0)
+    rows = pop.w_in.shape[1]
+    for step in range(steps):
+        if step == resume_at:
+            state = {
+                k: v.clone() if torch.is_tensor(v) else v for k, v in adam.state_dict().items()
+            }
+            adam = ppo._Adam(pop)
+            adam.load_state_dict(state)
+        for s in shards:
+            s.flat_grad.copy_(torch.randn(s.flat_grad.shape, generator=gen))
+            s.w_in.grad[:, rows // 2 :] = 0  # rows no observation reaches
+            if kernels.library() is not None:  # tell the kernels which rows have gradients
+                kernels._view(s).touched.zero_()
+                kernels._view(s).touched.view(2, rows)[:, : rows // 2] = 1
+        adam.step(1e-3 * (step + 1), 0.5, shards)
+    return pop
+
+
+def test_the_kernels_optimiser_step_equals_torchs(monkeypatch):
+    c, t = _both_paths(monkeypatch, _adam_steps)
+    torch.testing.assert_close(c.flat, t.flat, atol=1e-6, rtol=1e-5)
+    fresh = PopulationNet(nets.PolicyConfig(observation_shape(LAYOUTS["cramped_room"])), [0, 1])
+    half = fresh.w_in.shape[1] // 2
+    assert torch.equal(c.w_in[:, half:], fresh.w_in[:, half:])  # skipped rows stay as they were
+
+
+def test_a_reloaded_optimiser_continues_exactly(monkeypatch):
+    if kernels.library() is None:
+        pytest.skip(kernels.status())
+    assert torch.equal(_adam_steps(resume_at=3).flat, _adam_steps().flat)
+
+
+def test_training_without_the_kernels_is_deterministic_too(monkeypatch):
+    monkeypatch.setattr(kernels, "library", lambda: None)
+    a, b = train(TINY), train(TINY)
+    assert [r["policy_loss"] for r in a.curve] == [r["policy_loss"] for r in b.curve]
+
+
+def test_the_optimiser_is_torchs_adam_after_clipping(monkeypatch):
+    """_Adam (either path) is torch.optim.Adam(eps=1e-5) on the clipped gradient."""
+    layout = LAYOUTS["cramped_room"]
+    config = nets.PolicyConfig(observation_shape(layout))
+    ours, theirs = PopulationNet(config, [0]), PopulationNet(config, [0])
+    adam = ppo._Adam(ours)
+    reference = torch.optim.Adam([theirs.flat], lr=1e-3, eps=1e-5)
+    theirs.flat.grad = theirs.flat_grad
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(4):
+        g = torch.randn(ours.flat.shape, generator=gen)
+        ours.flat_grad.copy_(g)
+        if kernels.library() is not None:
+            kernels._view(ours).touched.fill_(1)
+        adam.step(1e-3, 0.5, [ours])
+        theirs.flat_grad.copy_(g)
+        theirs.clip_grads(0.5)
+        reference.step()
+    torch.testing.assert_close(ours.flat, theirs.flat, atol=1e-6, rtol=1e-5)

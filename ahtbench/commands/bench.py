@@ -121,6 +121,8 @@ def run_train(args: argparse.Namespace) -> int:
     import torch
 
     from ahtbench.errors import UserError
+    from ahtbench.overcooked import engine
+    from ahtbench.train import kernels
     from ahtbench.train.ppo import PPOConfig, train
 
     shape = {
@@ -159,6 +161,9 @@ def run_train(args: argparse.Namespace) -> int:
         "rollout_steps": config.rollout_steps,
         "minibatches": config.minibatches,
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+        # which code ran: the C fast paths, or the numpy and torch code they replace
+        "kernels": kernels.status(),
+        "engine": engine.implementation(),
     }
     console.print(
         f"{config.layout}: {env_steps:,} env steps in {result.seconds:.1f} s = "

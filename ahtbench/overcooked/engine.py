@@ -24,16 +24,23 @@ JaxMARL's `step_agents` / `process_interact`:
   1..20 counts down by one at the end of every step, so the third onion starts cooking at once
   and the soup is ready (status 0) 20 steps later.
 * Episodes last exactly `HORIZON` = 400 steps; `done` is true after the 400th step.
+
+`step` runs engine.c, the same rules one game at a time in C, where it can be built
+(`ahtbench.native`), and the numpy code below otherwise; the tests check that both agree.
 """
 
 from __future__ import annotations
 
+import ctypes
 import functools
+from ctypes import c_float, c_int, c_long, c_void_p
 from dataclasses import dataclass, replace
 from enum import IntEnum
+from pathlib import Path
 
 import numpy as np
 
+from ahtbench import native
 from ahtbench.overcooked.layouts import Layout, Tile
 
 HORIZON = 400
@@ -284,6 +291,9 @@ def step(state: State, actions) -> tuple[State, np.ndarray, np.ndarray, np.ndarr
     """
     n = state.n_games
     a = check_actions(actions, n)
+    lib = native.load(_C_SOURCE)
+    if lib is not None:
+        return _c_step(lib, state, a)
     r = rules(state.layout)
     pos, facing = state.pos, state.facing
 
@@ -324,6 +334,80 @@ def step(state: State, actions) -> tuple[State, np.ndarray, np.ndarray, np.ndarr
     time = state.time + 1
     new_state = State(state.layout, new_pos, new_facing, held, cells, time)
     return new_state, reward, shaped, time >= HORIZON
+
+
+_C_SOURCE = Path(__file__).with_name("engine.c")
+
+
+def implementation() -> str:
+    """'c' where `step` runs engine.c, else 'numpy' and why."""
+    return native.status(_C_SOURCE, "numpy")
+
+
+class _CRules(ctypes.Structure):
+    """engine.c's Rules."""
+
+    _fields_ = [
+        *((name, c_int) for name in ("n_cells", "n_pots", "n_cell_codes", "horizon")),
+        *(
+            (name, c_void_p)
+            for name in (
+                "blocked",
+                "move_delta",
+                "facing_delta",
+                "pot_cells",
+                "new_held",
+                "new_cell",
+                "takes_plate",
+                "reward",
+                "shaped",
+                "cook",
+            )
+        ),  # fmt: skip
+        ("plate_pickup_reward", c_float),
+        *((name, c_int) for name in ("counter_plate", "pot_empty", "plate", "interact", "n_moves")),
+    ]
+
+
+@functools.cache
+def _c_rules(layout: Layout) -> tuple[_CRules, tuple]:
+    """engine.c's rules for a layout, and the arrays they point into (to keep them alive)."""
+    r = rules(layout)
+    arrays = tuple(
+        np.ascontiguousarray(x, dtype)
+        for x, dtype in (
+            (r.blocked, np.uint8), (r.move_delta, np.int64), (r.facing_delta, np.int64),
+            (r.pot_cells, np.int64), (_NEW_HELD, np.int64), (_NEW_CELL, np.uint8),
+            (_TAKES_PLATE, np.uint8), (_REWARD, np.float32), (_SHAPED, np.float32),
+            (_COOK, np.uint8),
+        )
+    )  # fmt: skip
+    c_rules = _CRules(
+        layout.n_cells, len(r.pot_cells), N_CELL_CODES, HORIZON,
+        *(x.ctypes.data for x in arrays),
+        PLATE_PICKUP_REWARD, CellCode.COUNTER_PLATE, CellCode.POT + POT_EMPTY, Item.PLATE,
+        Action.INTERACT, len(Direction),
+    )  # fmt: skip
+    return c_rules, arrays
+
+
+def _c_step(lib, state: State, a: np.ndarray) -> tuple[State, np.ndarray, np.ndarray, np.ndarray]:
+    n = state.n_games
+    c_rules, _ = _c_rules(state.layout)
+    inputs = [
+        np.ascontiguousarray(x, dtype)
+        for x, dtype in (
+            (state.pos, np.int64), (state.facing, np.int64), (state.held, np.int64),
+            (state.cells, np.uint8), (state.time, np.int64), (a, np.int64),
+        )
+    ]  # fmt: skip
+    pos, facing, held = (np.empty((n, 2), np.int64) for _ in range(3))
+    cells = np.empty_like(inputs[3])
+    time = np.empty(n, np.int64)
+    reward, shaped, done = np.empty(n, np.float32), np.empty((n, 2), np.float32), np.empty(n, bool)
+    outputs = (pos, facing, held, cells, time, reward, shaped, done)
+    lib.step(ctypes.byref(c_rules), c_long(n), *map(native.pointer, (*inputs, *outputs)))
+    return State(state.layout, pos, facing, held, cells, time), reward, shaped, done
 
 
 def _plate_pickup_useful(cells: np.ndarray, held: np.ndarray, pot_cells: np.ndarray) -> np.ndarray:

@@ -32,9 +32,12 @@ table lookup per cell: the state's cell code, or for the two player cells a code
 from __future__ import annotations
 
 import functools
+from ctypes import c_long
+from pathlib import Path
 
 import numpy as np
 
+from ahtbench import native
 from ahtbench.overcooked.engine import (
     HORIZON,
     N_CELL_CODES,
@@ -47,6 +50,7 @@ from ahtbench.overcooked.engine import (
     State,
 )
 
+_C_SOURCE = Path(__file__).with_name("observe.c")
 N_CHANNELS = 26
 URGENCY_STEPS = 40
 
@@ -114,6 +118,21 @@ def cell_codes(state: State) -> np.ndarray:
         (2, B, H * W) int64 codes in [0, N_CODES).
     """
     n, n_cells = state.cells.shape
+    lib = native.load(_C_SOURCE)
+    if lib is not None:  # observe.c: the same, without numpy's cost per operation
+        codes = np.empty((2, n, n_cells), np.int64)
+        inputs = [
+            np.ascontiguousarray(x, dtype)
+            for x, dtype in (
+                (state.pos, np.int64), (state.facing, np.int64), (state.held, np.int64),
+                (state.cells, np.uint8), (state.time, np.int64),
+            )
+        ]  # fmt: skip
+        lib.cell_codes(
+            c_long(n), n_cells, *map(native.pointer, inputs), HORIZON, URGENCY_STEPS, _N_CODES,
+            _PLAYER, len(Item), 4 * len(Item), native.pointer(codes),
+        )  # fmt: skip
+        return codes
     urgent = (HORIZON - state.time) < URGENCY_STEPS
     codes = np.empty((2, n, n_cells), np.int64)
     codes[0] = state.cells

@@ -11,12 +11,14 @@ with batched matrix products), so K agents cost one Python loop, not K. Adam is 
 Adam over the stacked weights is K independent Adams; gradient norms are clipped per agent.
 
 Where the time goes (CPU): at 1,024 samples a minibatch, torch's per-operation cost rivals the
-arithmetic, so the update avoids operations: the backward pass is written out by hand
-(`PopulationNet.ppo_grads`, checked against autograd in the tests), all weights and all gradients
-are one flat buffer each (one fused Adam, one clipping pass), and the first layer looks up rows
-instead of multiplying mostly-zero inputs. Minibatches of several thousand samples (a population)
-are split over `torch.get_num_threads()` threads; smaller ones stay on one, where the GIL between
-operations made two threads slower.
+arithmetic. The hot paths therefore run in C where a compiler is found (`kernels.c`, built by
+`ahtbench.native`): the forward pass, sampling, the PPO gradient (forward and backward in one
+call, a minibatch split over the kernels' own threads), clipping with Adam, and GAE; the engine
+and the observation codes have C paths of their own. Without a compiler the same computation runs
+in torch: the backward pass written out by hand (`PopulationNet._ppo_grads_torch`), all weights
+and gradients in one flat buffer each, the first layer as row lookups, and minibatches of several
+thousand samples split over Python threads. The tests check both against each other and against
+autograd.
 
 The whole algorithm reads top to bottom in `_train`; the rest are its parts.
 """
@@ -45,9 +47,14 @@ from ahtbench.overcooked import engine
 from ahtbench.overcooked.engine import Action
 from ahtbench.overcooked.layouts import get_layout
 from ahtbench.overcooked.observe import cell_codes, encoding_table, observation_shape
+from ahtbench.train import kernels
 
 URGENCY = 25  # the urgency channel of the observation
-MIN_SAMPLES_PER_THREAD = 1024
+# Samples below which a minibatch's part is not worth a thread of its own (measured): the
+# kernels hand work to their threads in microseconds; torch's many small operations need the
+# GIL between them (1.3x for two parts of 1,024 samples, slower for two of 512).
+MIN_PART_C = 256
+MIN_PART_TORCH = 1024
 
 
 @dataclass(frozen=True)
@@ -224,6 +231,7 @@ class PopulationNet(nn.Module):
         self.w_critic, self.b_critic = nn.Parameter(weight(n - 1, 1)), nn.Parameter(bias(n - 1, 1))
         table = encoding_table().astype(np.float32)
         self.n_plain = len(table) // 2  # codes >= n_plain are the same cells with urgency on
+        self.urgency_channel = URGENCY
         assert (table[self.n_plain :, :URGENCY] == table[: self.n_plain, :URGENCY]).all()
         self.register_buffer("table", torch.from_numpy(table[: self.n_plain]), persistent=False)
         if base_codes is None:
@@ -323,6 +331,8 @@ class PopulationNet(nn.Module):
         update computes its gradients itself, `ppo_grads`).
 
         `pre` is `precompute()`'s result, to reuse while the weights do not change."""
+        if kernels.library() is not None:
+            return kernels.forward(self, codes)
         out = self._layers(codes, pre, sparse=False)[1][-1]
         return out[: self.k].transpose(1, 2), out[self.k :, 0]
 
@@ -330,19 +340,34 @@ class PopulationNet(nn.Module):
         return self.forward(codes, pre)[0]
 
     @torch.no_grad()
-    def ppo_grads(
-        self, batch: Minibatch, config: PPOConfig, total: int | None = None
-    ) -> torch.Tensor:
-        """Write into every parameter's `.grad` the gradient of the PPO loss of `batch` (its
-        advantages already normalised), summed over members; each member's loss is a sum over
-        its N samples divided by `total` (default N: the mean), so the parts of a minibatch sum
-        to the whole. Returns (3, K) policy loss, value loss and entropy, likewise.
+    def ppo_grads(self, samples: Minibatch, index: torch.Tensor, config: PPOConfig) -> torch.Tensor:
+        """Write into every parameter's `.grad` the gradient of the PPO loss of the minibatch
+        samples[:, index] (index (N,)), summed over members: each member's loss is the mean over
+        the minibatch, its advantages normalised over the minibatch. Returns (3, K) policy loss,
+        value loss and entropy.
 
         The backward pass is written out by hand: for a net this small, autograd's bookkeeping
-        costs more than the arithmetic. `tests/test_ppo.py` checks it against autograd on the
+        costs more than the arithmetic. `kernels.c` computes it in C where it can be built,
+        `_ppo_grads_torch` otherwise; `tests/test_ppo.py` checks both against autograd on the
         dense networks."""
+        if kernels.library() is not None:
+            c, c_batch = config, kernels.batch(samples, index.contiguous())
+            return kernels.ppo_grads([self], c_batch, c.clip, c.ent_coef, c.vf_coef)
+        return self._ppo_grads_torch(samples, index, config, (0, len(index)))
+
+    @torch.no_grad()
+    def _ppo_grads_torch(
+        self, samples: Minibatch, index: torch.Tensor, config: PPOConfig, part: tuple[int, int]
+    ) -> torch.Tensor:
+        """`ppo_grads` in torch, for the terms of index[begin:end] only (part = (begin, end)),
+        so that the parts of a minibatch, computed on threads, sum to the whole."""
+        begin, end = part
+        adv = samples.adv[:, index]
+        mean, std = adv.mean(1, keepdim=True), adv.std(1, keepdim=True)
+        batch = Minibatch(*(x[:, index[begin:end]] for x in samples))
+        batch = batch._replace(adv=(batch.adv - mean) / (std + 1e-8))
         k, n, _ = batch.codes.shape
-        total = n if total is None else total
+        total = len(index)
         pre = self.precompute()
         changed, acts = self._layers(batch.codes, pre, sparse=True)
         out = acts[-1]  # (2K, 6, N)
@@ -447,6 +472,64 @@ class PopulationNet(nn.Module):
         return out.eval()
 
 
+class _Adam:
+    """torch.optim.Adam over a PopulationNet's flat weights, with each member's gradient norm
+    clipped first, in one pass (`kernels.c`) or in torch where the kernels are not built.
+
+    `step` takes the gradient as the sum of those of several nets on the same weights (one per
+    thread, see `_minibatch_grads`)."""
+
+    def __init__(self, net: PopulationNet, eps: float = 1e-5, betas=(0.9, 0.999)) -> None:
+        self.net, self.eps, self.betas = net, eps, betas
+        self.m, self.v = torch.zeros_like(net.flat), torch.zeros_like(net.flat)
+        self.steps = 0
+        # Runs of weights, each of one member: (start, length, member, first-layer row or -1).
+        # The first layer's rows are runs of their own, for the kernels to skip those that no
+        # observation has reached (see kernels.c's adam_step).
+        runs, offset = [], 0
+        for p in net.parameters():
+            rows = p.shape[0] * (p.shape[1] if p is net.w_in else 1)
+            length = p.numel() // rows
+            runs += [
+                (offset + j * length, length, j // (rows // p.shape[0]) % net.k,
+                 j if p is net.w_in else -1)
+                for j in range(rows)
+            ]  # fmt: skip
+            offset += p.numel()
+        self.runs = torch.tensor(runs, dtype=torch.int64).T.contiguous()
+        self.active = torch.zeros(net.w_in.shape[0] * net.w_in.shape[1], dtype=torch.uint8)
+
+    def step(self, lr: float, max_norm: float, shards: Sequence[PopulationNet]) -> None:
+        self.steps += 1
+        if kernels.library() is not None:
+            kernels.adam_step(
+                shards, self.active, self.runs, max_norm, self.net.flat, self.m, self.v, lr,
+                self.betas, self.eps, self.steps,
+            )  # fmt: skip
+            return
+        grads = [s.flat_grad for s in shards]
+        for g in grads[1:]:
+            grads[0] += g
+        self.net.clip_grads(max_norm)
+        g, (beta1, beta2) = grads[0], self.betas
+        self.m.lerp_(g, 1 - beta1)
+        self.v.mul_(beta2).addcmul_(g, g, value=1 - beta2)
+        step_size = lr / (1 - beta1**self.steps)
+        denom = (self.v.sqrt() / (1 - beta2**self.steps) ** 0.5).add_(self.eps)
+        self.net.flat.addcdiv_(self.m, denom, value=-step_size)
+
+    def state_dict(self) -> dict:
+        return {"m": self.m, "v": self.v, "steps": self.steps}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.m.copy_(state["m"])
+        self.v.copy_(state["v"])
+        self.steps = state["steps"]
+        # The first-layer rows that a gradient has reached are those with second moments.
+        v_in = self.v[: self.net.w_in.numel()].view(self.active.numel(), -1)
+        self.active.copy_((v_in != 0).any(1))
+
+
 class PartnerPool:
     """Frozen partners for best-response training, each game played with one of them.
 
@@ -493,10 +576,14 @@ class TrainResult:
         return self.env_steps / self.seconds
 
 
-def _sample(logits: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
-    """Categorical samples by the Gumbel-max trick (one random draw, no normalisation)."""
-    u = torch.rand(logits.shape, generator=gen).clamp_(1e-12, 1.0)
-    return (logits - torch.log(-torch.log(u))).argmax(-1)
+def _sample(logits: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """Categorical samples by the Gumbel-max trick (one random draw, no normalisation), and
+    their log-probabilities."""
+    u = torch.rand(logits.shape, generator=gen)
+    if kernels.library() is not None:
+        return kernels.sample(logits, u)
+    action = (logits - torch.log(-torch.log(u.clamp_(1e-12, 1.0)))).argmax(-1)
+    return action, _log_softmax(logits).gather(-1, action[..., None])[..., 0]
 
 
 def train(
@@ -527,10 +614,14 @@ def train(
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the update runs one thread per core itself, see _minibatch_grads
     try:
+        # Build the C paths (`ahtbench.native`) now, not in the timed loop.
+        cell_codes(engine.step(engine.reset(get_layout(config.layout), 1, 0), [[0, 0]])[0])
+        if kernels.library() is not None:
+            kernels.set_threads(threads)
         # OpenMP's thread count is per thread: the pool's threads must be told too.
         pool = (
             ThreadPoolExecutor(threads - 1, initializer=torch.set_num_threads, initargs=(1,))
-            if threads > 1
+            if threads > 1 and kernels.library() is None
             else None
         )
         with pool or nullcontext():
@@ -565,8 +656,7 @@ def _train(
         raise ValueError(f"need {k} seeds and gammas, got {len(seeds)} and {len(gamma)}")
     base_codes = engine.rules(layout).initial_cells
     net = PopulationNet(policy_config, seeds, base_codes)
-    net.flat.grad = net.flat_grad  # one fused Adam over the flat buffer, see PopulationNet
-    optimizer = torch.optim.Adam([net.flat], lr=config.lr, eps=1e-5, fused=True)
+    optimizer = _Adam(net)
     shards = [net] + [net.grad_shard() for _ in range(threads - 1)]
 
     g = config.games
@@ -598,6 +688,7 @@ def _train(
         "seeds": seeds,
         "gammas": gamma.tolist(),
         "partners": list(partners.names) if partners is not None else None,
+        "state_format": 2,  # what the file holds (2: _Adam's state)
     }
     resume_file = Path(resume_file) if resume_file is not None else None
     if resume_file is not None and resume_file.is_file():
@@ -627,8 +718,7 @@ def _train(
 
     for update in range(first_update, config.updates):
         progress = update / config.updates
-        for group in optimizer.param_groups:
-            group["lr"] = config.lr * (1.0 - progress)
+        lr = config.lr * (1.0 - progress)
         shaped_weight = max(0.0, 1.0 - progress / config.shaped_reward_fraction)
         finished: list[float] = []
 
@@ -640,8 +730,7 @@ def _train(
             obs_buf[t] = x
             with torch.no_grad():
                 logits, value = net(x, pre)
-                action = _sample(logits, gen)
-                logp = _log_softmax(logits).gather(-1, action[..., None])[..., 0]
+                action, logp = _sample(logits, gen)
             act_buf[t], logp_buf[t], val_buf[t] = action, logp, value
             a = action.numpy()
             if partners is None:
@@ -677,33 +766,24 @@ def _train(
         with torch.no_grad():
             val_buf[t_steps] = net(torch.from_numpy(learner_view(obs)), pre)[1]
 
-        # Generalised advantage estimation, per agent with its own gamma.
-        adv = torch.zeros((t_steps, k, per_agent))
-        last = torch.zeros((k, per_agent))
-        gam = gamma[:, None]
-        for t in reversed(range(t_steps)):
-            live = 1.0 - done_buf[t]
-            delta = rew_buf[t] + gam * val_buf[t + 1] * live - val_buf[t]
-            last = delta + gam * config.gae_lambda * live * last
-            adv[t] = last
+        adv = _gae(rew_buf, done_buf, val_buf, gamma, config.gae_lambda)
         ret = adv + val_buf[:t_steps]
 
         # PPO update: the same minibatch indices for every agent; losses summed over agents.
         n = t_steps * per_agent
-        b_obs, b_act, b_logp, b_adv, b_ret, b_val = (
-            x.transpose(0, 1).reshape(k, n, *x.shape[3:])
-            for x in (obs_buf, act_buf, logp_buf, adv, ret, val_buf[:t_steps])
+        samples = Minibatch(
+            *(
+                x.transpose(0, 1).reshape(k, n, *x.shape[3:]).contiguous()
+                for x in (obs_buf, act_buf, logp_buf, adv, ret, val_buf[:t_steps])
+            )
         )
         stats = torch.zeros(3)
         for _ in range(config.epochs):
             order = torch.randperm(n, generator=gen)
             for idx in order.chunk(config.minibatches):
-                batch = Minibatch(*(x[:, idx] for x in (b_obs, b_act, b_logp, b_adv, b_ret, b_val)))
-                a = batch.adv
-                a = (a - a.mean(1, keepdim=True)) / (a.std(1, keepdim=True) + 1e-8)
-                stats += _minibatch_grads(shards, pool, batch._replace(adv=a), config).mean(1)
-                net.clip_grads(config.max_grad_norm)
-                optimizer.step()
+                part_stats, used = _minibatch_grads(shards, pool, samples, idx, config)
+                stats += part_stats.mean(1)
+                optimizer.step(lr, config.max_grad_norm, used)
         mean_stats = (stats / (config.epochs * config.minibatches)).tolist()
         row = {
             "update": update + 1,
@@ -746,26 +826,47 @@ def _train(
 
 
 def _minibatch_grads(
-    shards: list[PopulationNet], pool: ThreadPoolExecutor | None, batch: Minibatch, config
-) -> torch.Tensor:
-    """The gradient of one minibatch into shards[0]'s buffer, its parts computed side by side on
-    threads (torch releases the GIL inside each operation); returns `ppo_grads`' (3, K)."""
-    k, n, _ = batch.codes.shape
-    # A thread pays off once its part is large (measured: 1.3x for two parts of 1024 samples,
-    # slower for two of 512, where the operations are small and the GIL is busy between them).
-    shards = shards[: max(1, min(len(shards), k * n // MIN_SAMPLES_PER_THREAD))]
+    shards: list[PopulationNet],
+    pool: ThreadPoolExecutor | None,
+    samples: Minibatch,
+    index: torch.Tensor,
+    config,
+) -> tuple[torch.Tensor, list[PopulationNet]]:
+    """The gradient of one minibatch, its parts computed side by side on threads (the kernels
+    and torch's operations release the GIL): returns `ppo_grads`' (3, K) and the shards used,
+    whose gradients sum to the minibatch's."""
+    k, n = samples.act.shape[0], len(index)
+    if kernels.library() is not None:  # the kernels split the minibatch over threads of their own
+        used = shards[: max(1, min(len(shards), k * n // MIN_PART_C))]
+        c, c_batch = config, kernels.batch(samples, index.contiguous())
+        return kernels.ppo_grads(used, c_batch, c.clip, c.ent_coef, c.vf_coef), used
+    shards = shards[: max(1, min(len(shards), k * n // MIN_PART_TORCH))]
     bounds = np.linspace(0, n, len(shards) + 1).astype(int).tolist()
-    parts = [
-        Minibatch(*(x[:, a:b] for x in batch)) for a, b in zip(bounds, bounds[1:], strict=False)
-    ]
+    parts = list(zip(bounds, bounds[1:], strict=False))
     futures = [
-        pool.submit(s.ppo_grads, p, config, n) for s, p in zip(shards[1:], parts[1:], strict=True)
+        pool.submit(s._ppo_grads_torch, samples, index, config, p)
+        for s, p in zip(shards[1:], parts[1:], strict=True)
     ]
-    stats = shards[0].ppo_grads(parts[0], config, n)
-    for shard, future in zip(shards[1:], futures, strict=True):
+    stats = shards[0]._ppo_grads_torch(samples, index, config, parts[0])
+    for future in futures:
         stats += future.result()
-        shards[0].flat_grad += shard.flat_grad
-    return stats
+    return stats, shards
+
+
+def _gae(reward, done, value, gamma, lam: float) -> torch.Tensor:
+    """Generalised advantage estimation, per agent with its own gamma: rewards and dones
+    (T, K, P), values (T + 1, K, P), gammas (K) -> advantages (T, K, P)."""
+    if kernels.library() is not None:
+        return kernels.gae(reward, done, value, gamma, lam)
+    adv = torch.zeros(reward.shape)
+    last = torch.zeros(reward.shape[1:])
+    gam = gamma[:, None]
+    for t in reversed(range(len(reward))):
+        live = 1.0 - done[t]
+        delta = reward[t] + gam * value[t + 1] * live - value[t]
+        last = delta + gam * lam * live * last
+        adv[t] = last
+    return adv
 
 
 def _atomic_save(path: Path, obj) -> None:
@@ -793,7 +894,7 @@ def _partner_actions(
     x = torch.from_numpy(np.ascontiguousarray(obs[partner_games]).reshape(m, len(obs) // m, -1))
     with torch.no_grad():
         a = np.empty(len(obs), np.int64)
-        a[partner_games] = _sample(pool.net.logits(x, pool.pre), gen).reshape(-1).numpy()
+        a[partner_games] = _sample(pool.net.logits(x, pool.pre), gen)[0].reshape(-1).numpy()
     acts = torch.rand(len(obs), generator=gen).numpy() < speed
     return np.where(acts, a, Action.STAY)
 

@@ -1,0 +1,786 @@
+/* Fused CPU kernels for the PPO trainer: the population network's forward pass, Gumbel-max
+ * sampling, and the PPO loss's gradient (forward and backward in one call).
+ *
+ * These compute exactly what `PopulationNet.forward` and `PopulationNet.ppo_grads` compute in
+ * torch (the tests compare them), without torch's cost per operation, which at 1,024 samples a
+ * minibatch is most of the time. `kernels.py` compiles this file with the system C compiler at
+ * first use; without one, the trainer runs the torch code.
+ *
+ * Shapes follow ppo.py: K members, N samples each, HW cells, A actions; widths[0..L] the hidden
+ * widths (h0 = widths[0]); the first layer's actor and critic outputs stand side by side (2*h0);
+ * hidden layer i has weights (2K, widths[i], widths[i+1]), actor members first. All arrays are
+ * row-major and contiguous.
+ *
+ * The matrix products use GCC's vector extensions (8 floats), which compile to AVX on x86 and to
+ * pairs of NEON operations elsewhere. Results are deterministic: the summation order depends
+ * only on the shapes.
+ */
+#include <math.h>
+#include <pthread.h>
+#include <stdatomic.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+typedef float v8 __attribute__((vector_size(32)));
+
+static inline v8 load8(const float *p) {
+    v8 v;
+    memcpy(&v, p, sizeof v);
+    return v;
+}
+
+static inline void store8(float *p, v8 v) { memcpy(p, &v, sizeof v); }
+
+/* One register tile of C: R rows by W = 8 * V columns (V = 1 or 2), see gemm. With R and V
+ * constants after inlining, the accumulators live in registers: 6 x 16 or 12 x 8 leave room for
+ * one row of B and one broadcast in AVX2's 16 registers, and keep both FMA units busy. */
+static inline __attribute__((always_inline)) void tile(const int R, const int V, int K,
+                                                      const float *a, long ai, long ak,
+                                                      const float *b, long ldb, float *c, long ldc,
+                                                      const float *bias, int accumulate) {
+    v8 s[12][2];
+    for (int r = 0; r < R; r++)
+        for (int v = 0; v < V; v++)
+            s[r][v] = accumulate ? load8(c + r * ldc + 8 * v) : bias ? load8(bias + 8 * v) : (v8){0};
+    for (int k = 0; k < K; k++, a += ak, b += ldb) {
+        v8 bv[2];
+        for (int v = 0; v < V; v++) bv[v] = load8(b + 8 * v);
+        for (int r = 0; r < R; r++) {
+            float x = a[r * ai];
+            for (int v = 0; v < V; v++) s[r][v] += x * bv[v];
+        }
+    }
+    for (int r = 0; r < R; r++)
+        for (int v = 0; v < V; v++) store8(c + r * ldc + 8 * v, s[r][v]);
+}
+
+#define TILE_CASE(R, V) \
+    case R: tile(R, V, K, a, ai, ak, b, ldb, c, ldc, bias_j, accumulate); break;
+
+/* C[i, j] = (accumulate ? C[i, j] : bias[j] or 0) + sum_k A(i, k) B[k, j], where
+ * A(i, k) = A[i * ai + k * ak] (so A or its transpose), B is K x N with row stride ldb and C is
+ * M x N with row stride ldc. */
+static void gemm(int M, int N, int K, const float *A, long ai, long ak, const float *B, long ldb,
+                 float *C, long ldc, const float *bias, int accumulate) {
+    int j = 0;
+    for (; j + 16 <= N; j += 16)
+        for (int i = 0; i < M; i += 6) {
+            const float *a = A + (long)i * ai, *b = B + j, *bias_j = bias ? bias + j : NULL;
+            float *c = C + (long)i * ldc + j;
+            switch (M - i < 6 ? M - i : 6) {
+                TILE_CASE(1, 2) TILE_CASE(2, 2) TILE_CASE(3, 2)
+                TILE_CASE(4, 2) TILE_CASE(5, 2) TILE_CASE(6, 2)
+            }
+        }
+    for (; j + 8 <= N; j += 8)
+        for (int i = 0; i < M; i += 12) {
+            const float *a = A + (long)i * ai, *b = B + j, *bias_j = bias ? bias + j : NULL;
+            float *c = C + (long)i * ldc + j;
+            switch (M - i < 12 ? M - i : 12) {
+                TILE_CASE(1, 1) TILE_CASE(2, 1) TILE_CASE(3, 1) TILE_CASE(4, 1)
+                TILE_CASE(5, 1) TILE_CASE(6, 1) TILE_CASE(7, 1) TILE_CASE(8, 1)
+                TILE_CASE(9, 1) TILE_CASE(10, 1) TILE_CASE(11, 1) TILE_CASE(12, 1)
+            }
+        }
+    for (; j < N; j++)
+        for (int i = 0; i < M; i++) {
+            float s = accumulate ? C[(long)i * ldc + j] : bias ? bias[j] : 0.0f;
+            for (int k = 0; k < K; k++) s += A[(long)i * ai + (long)k * ak] * B[(long)k * ldb + j];
+            C[(long)i * ldc + j] = s;
+        }
+}
+
+/* tanh: Eigen's rational approximation (within a few float ulps; exactly +-1 beyond |x| = 7.9),
+ * written on vectors because the compiler does not vectorise the clamp by itself. */
+typedef int v8i __attribute__((vector_size(32)));
+
+static inline v8 tanh8(v8 v) {
+    const float lim = 7.90531110763549805f;
+    v8 hi = (v8){0} + lim, lo = (v8){0} - lim;
+    v8i over = v > hi, under = v < lo;
+    v = (v8)((over & (v8i)hi) | (~over & (v8i)v));
+    v = (v8)((under & (v8i)lo) | (~under & (v8i)v));
+    v8 v2 = v * v;
+    v8 p = v2 * -2.76076847742355e-16f + 2.00018790482477e-13f;
+    p = p * v2 + -8.60467152213735e-11f;
+    p = p * v2 + 5.12229709037114e-08f;
+    p = p * v2 + 1.48572235717979e-05f;
+    p = p * v2 + 6.37261928875436e-04f;
+    p = p * v2 + 4.89352455891786e-03f;
+    v8 q = v2 * 1.19825839466702e-06f + 1.18534705686654e-04f;
+    q = q * v2 + 2.26843463243900e-03f;
+    q = q * v2 + 4.89352518554385e-03f;
+    return v * p / q;
+}
+
+static void tanh_inplace(float *x, long n) {
+    long i = 0;
+    for (; i + 8 <= n; i += 8) store8(x + i, tanh8(load8(x + i)));
+    if (i < n) { /* the tail, through one padded vector */
+        float tail[8] = {0};
+        memcpy(tail, x + i, (n - i) * sizeof(float));
+        store8(tail, tanh8(load8(tail)));
+        memcpy(x + i, tail, (n - i) * sizeof(float));
+    }
+}
+
+/* dst[j] += src[j] for j < n. */
+static inline void add_row(float *dst, const float *src, int n) {
+    int j = 0;
+    for (; j + 8 <= n; j += 8) store8(dst + j, load8(dst + j) + load8(src + j));
+    for (; j < n; j++) dst[j] += src[j];
+}
+
+/* g *= 1 - y^2: the gradient through y = tanh(x). */
+static void tanh_backward(float *g, const float *y, long n) {
+    for (long i = 0; i < n; i++) g[i] *= 1.0f - y[i] * y[i];
+}
+
+/* Scratch memory per thread, grown as needed and kept between calls. */
+static __thread float *scratch;
+static __thread size_t scratch_size;
+
+static float *get_scratch(size_t n) {
+    if (n > scratch_size) {
+        free(scratch);
+        scratch = malloc(n * sizeof(float));
+        scratch_size = scratch ? n : 0;
+    }
+    return scratch;
+}
+
+/* A small pool of threads: run_parallel(fn, arg, n) runs fn(arg, 0..n-1), part 0 on the caller
+ * and the others on workers, and returns when all are done. Workers spin a while between jobs
+ * (a handoff through the kernel costs more than a minibatch's part here) and then sleep. */
+#define MAX_THREADS 64
+#define SPINS 200000
+
+static struct {
+    pthread_mutex_t run, lock;
+    pthread_cond_t wake;
+    pthread_t thread[MAX_THREADS];
+    int n_workers;
+    atomic_uint generation;
+    atomic_int pending, ready;
+    void (*fn)(void *, int);
+    void *arg;
+    int n_parts;
+} pool = {.run = PTHREAD_MUTEX_INITIALIZER,
+           .lock = PTHREAD_MUTEX_INITIALIZER,
+           .wake = PTHREAD_COND_INITIALIZER};
+
+static inline void cpu_relax(void) {
+#if defined(__x86_64__) || defined(__i386__)
+    __builtin_ia32_pause();
+#elif defined(__aarch64__)
+    __asm__ volatile("yield");
+#endif
+}
+
+static void *worker(void *id_ptr) {
+    int id = (int)(intptr_t)id_ptr;
+    unsigned seen = atomic_load(&pool.generation);
+    atomic_fetch_add(&pool.ready, 1); /* set_threads waits for this: no job starts before */
+    for (;;) {
+        unsigned now;
+        for (int spin = 0; (now = atomic_load(&pool.generation)) == seen; spin++) {
+            cpu_relax();
+            if (spin > SPINS) {
+                pthread_mutex_lock(&pool.lock);
+                while (atomic_load(&pool.generation) == seen) pthread_cond_wait(&pool.wake, &pool.lock);
+                pthread_mutex_unlock(&pool.lock);
+            }
+        }
+        seen = now;
+        if (id < pool.n_parts) pool.fn(pool.arg, id);
+        atomic_fetch_sub(&pool.pending, 1);
+    }
+    return NULL;
+}
+
+/* After fork the child has no workers: start afresh. */
+static void pool_after_fork(void) {
+    pthread_mutex_init(&pool.run, NULL);
+    pthread_mutex_init(&pool.lock, NULL);
+    pthread_cond_init(&pool.wake, NULL);
+    pool.n_workers = 0;
+    atomic_store(&pool.ready, 0);
+}
+
+static void register_fork(void) { pthread_atfork(NULL, NULL, pool_after_fork); }
+
+/* Start workers for n threads in all (the caller's among them); returns how many there are. */
+int set_threads(int n) {
+    static pthread_once_t once = PTHREAD_ONCE_INIT;
+    pthread_once(&once, register_fork);
+    pthread_mutex_lock(&pool.run);
+    n = n < 1 ? 1 : n > MAX_THREADS ? MAX_THREADS : n;
+    while (pool.n_workers < n - 1) {
+        if (pthread_create(&pool.thread[pool.n_workers], NULL, worker,
+                           (void *)(intptr_t)(pool.n_workers + 1)))
+            break;
+        pthread_detach(pool.thread[pool.n_workers]);
+        pool.n_workers++;
+    }
+    while (atomic_load(&pool.ready) < pool.n_workers) cpu_relax();
+    pthread_mutex_unlock(&pool.run);
+    return pool.n_workers + 1;
+}
+
+static void run_parallel(void (*fn)(void *, int), void *arg, int n_parts) {
+    if (n_parts <= 1) {
+        fn(arg, 0);
+        return;
+    }
+    pthread_mutex_lock(&pool.run); /* one job at a time */
+    int workers = pool.n_workers;
+    pool.fn = fn, pool.arg = arg, pool.n_parts = n_parts;
+    atomic_store(&pool.pending, workers);
+    pthread_mutex_lock(&pool.lock);
+    atomic_fetch_add(&pool.generation, 1);
+    pthread_cond_broadcast(&pool.wake);
+    pthread_mutex_unlock(&pool.lock);
+    fn(arg, 0);
+    for (int part = workers + 1; part < n_parts; part++) fn(arg, part); /* more parts than workers */
+    while (atomic_load(&pool.pending) > 0) cpu_relax();
+    pthread_mutex_unlock(&pool.run);
+}
+
+/* The network's shape and weights (views into PopulationNet's flat buffer). */
+typedef struct {
+    int K, HW, n_plain, n_channels, urgency, n_actions, n_layers; /* n_layers = len(widths) */
+    const int *widths;
+    const int64_t *base; /* (HW) each cell's base code */
+    const float *table;  /* (n_plain, n_channels) the channels of each code, urgency off */
+    /* Where cell c's row for code q differs from its base code's: the entries e in
+     * [diff_start[c * n_plain + q], diff_start[c * n_plain + q + 1]), each a row diff_row[e] =
+     * c * n_channels + channel of the first layer and the difference diff_val[e]. */
+    const int32_t *diff_start, *diff_row;
+    const float *diff_val;
+    const float *w_in;   /* (K, HW*n_channels, 2h0) the first layer, actor and critic side by side */
+    const float *b_in;   /* (K, 2h0) */
+    const float *const *w_hidden, *const *b_hidden;
+    const float *w_actor, *b_actor, *w_critic, *b_critic; /* (K,hL,A) (K,1,A) (K,hL,1) (K,1,1) */
+} Net;
+
+#define HEAD 8 /* the output layers padded to one vector: A <= 8 actions, or the value */
+
+static int max_width(const Net *net) {
+    int h = 2 * net->widths[0];
+    for (int i = 1; i < net->n_layers; i++) h = net->widths[i] > h ? net->widths[i] : h;
+    return h;
+}
+
+/* dst[j] += a * src[j] for j < n. */
+static inline void axpy(float *dst, float a, const float *src, int n) {
+    int j = 0;
+    for (; j + 8 <= n; j += 8) store8(dst + j, load8(dst + j) + a * load8(src + j));
+    for (; j < n; j++) dst[j] += a * src[j];
+}
+
+/* The observation is the table's row of each cell's code, so the first layer is a sum over cells
+ * of table rows times the cell's weights. Most cells keep their base code (the layout's start),
+ * so it is computed as what the base codes give, plus for each changed cell the weights of the
+ * channels where its row differs from the base row's, times that difference. */
+
+/* Member k's first-layer terms shared by all samples: base (2h0), the bias plus what the base
+ * codes give, and urgency (2h0), the urgency channel's weights summed over cells. */
+static void first_layer_terms(const Net *net, int k, float *base, float *urgency) {
+    int h2 = 2 * net->widths[0], nc = net->n_channels;
+    const float *w = net->w_in + (long)k * net->HW * nc * h2;
+    memcpy(base, net->b_in + (long)k * h2, h2 * sizeof(float));
+    memset(urgency, 0, h2 * sizeof(float));
+    for (int cell = 0; cell < net->HW; cell++) {
+        const float *t = net->table + net->base[cell] * nc, *wc = w + (long)cell * nc * h2;
+        for (int ch = 0; ch < nc; ch++)
+            if (t[ch] != 0.0f) axpy(base, t[ch], wc + (long)ch * h2, h2);
+        add_row(urgency, wc + (long)net->urgency * h2, h2);
+    }
+}
+
+/* Runs BODY with `row` (a row of the first layer's weights) and `diff` for each channel of each
+ * changed cell of one sample's codes c (HW): where the cell's row differs from its base's. */
+#define FOR_CHANGED(net, c, urgent, BODY)                                               \
+    for (int cell = 0; cell < (net)->HW; cell++) {                                      \
+        int64_t code_ = (c)[cell] - ((urgent) ? (net)->n_plain : 0);                    \
+        if (code_ == (net)->base[cell]) continue;                                       \
+        long q_ = (long)cell * (net)->n_plain + code_;                                  \
+        for (int e = (net)->diff_start[q_]; e < (net)->diff_start[q_ + 1]; e++) {       \
+            long row = (net)->diff_row[e];                                              \
+            float diff = (net)->diff_val[e];                                            \
+            BODY                                                                        \
+        }                                                                               \
+    }
+
+/* The first layer for n samples of member k: x (n, 2h0), tanh of the pre-activation. */
+static void first_layer(const Net *net, int k, const int64_t *codes, int n, const float *base,
+                        const float *urgency, float *x) {
+    int h2 = 2 * net->widths[0], nc = net->n_channels;
+    const float *w = net->w_in + (long)k * net->HW * nc * h2;
+    for (int s = 0; s < n; s++) {
+        const int64_t *c = codes + (long)s * net->HW;
+        float *x_s = x + (long)s * h2;
+        int urgent = c[0] >= net->n_plain; /* on in every cell or in none */
+        memcpy(x_s, base, h2 * sizeof(float));
+        if (urgent) add_row(x_s, urgency, h2);
+        FOR_CHANGED(net, c, urgent, axpy(x_s, diff, w + row * h2, h2);)
+    }
+    tanh_inplace(x, (long)n * h2);
+}
+
+/* The deeper layers of one side (0 actor, 1 critic) of member k for n samples: acts[i] (n,
+ * widths[i]) with row stride ld[i] holds layer i's activation on entry for i = 0 and on exit for
+ * the rest; out (n, HEAD) the padded output layer. head_w (hL, HEAD) and head_b (HEAD) are the
+ * padded output weights. */
+static void tower_forward(const Net *net, int side, int k, int n, float *const *acts, const long *ld,
+                          const float *head_w, const float *head_b, float *out) {
+    int L = net->n_layers, K = net->K;
+    for (int i = 0; i + 1 < L; i++) {
+        int wi = net->widths[i], wo = net->widths[i + 1];
+        long m = (long)side * K + k;
+        gemm(n, wo, wi, acts[i], ld[i], 1, net->w_hidden[i] + m * wi * wo, wo, acts[i + 1], ld[i + 1],
+             net->b_hidden[i] + m * wo, 0);
+        tanh_inplace(acts[i + 1], (long)n * wo); /* deeper layers are contiguous (ld = width) */
+    }
+    gemm(n, HEAD, net->widths[L - 1], acts[L - 1], ld[L - 1], 1, head_w, HEAD, out, HEAD, head_b, 0);
+}
+
+/* Member k's output layers padded to HEAD columns: w (2, hL, HEAD), b (2, HEAD). */
+static void padded_heads(const Net *net, int k, float *w, float *b) {
+    int hl = net->widths[net->n_layers - 1], A = net->n_actions;
+    memset(w, 0, 2 * hl * HEAD * sizeof(float));
+    memset(b, 0, 2 * HEAD * sizeof(float));
+    for (int i = 0; i < hl; i++) {
+        for (int a = 0; a < A; a++) w[i * HEAD + a] = net->w_actor[((long)k * hl + i) * A + a];
+        w[(hl + i) * HEAD] = net->w_critic[(long)k * hl + i];
+    }
+    for (int a = 0; a < A; a++) b[a] = net->b_actor[(long)k * A + a];
+    b[HEAD] = net->b_critic[k];
+}
+
+/* Per-thread layout of the activations of a block of n samples: the first layer (n, 2h0), then
+ * per side each deeper layer (n, widths[i]) and the output (n, HEAD). */
+typedef struct {
+    float *acts[2][16];
+    long ld[2][16];
+    float *out[2];
+    size_t floats;
+} Block;
+
+static int block_layout(const Net *net, int n, float *mem, Block *b) {
+    int L = net->n_layers, h2 = 2 * net->widths[0];
+    if (L > 16) return -1;
+    size_t off = (size_t)n * h2;
+    for (int side = 0; side < 2; side++) {
+        b->acts[side][0] = mem ? mem + side * net->widths[0] : NULL;
+        b->ld[side][0] = h2;
+        for (int i = 1; i < L; i++) {
+            b->acts[side][i] = mem ? mem + off : NULL;
+            b->ld[side][i] = net->widths[i];
+            off += (size_t)n * net->widths[i];
+        }
+        b->out[side] = mem ? mem + off : NULL;
+        off += (size_t)n * HEAD;
+    }
+    b->floats = off;
+    return 0;
+}
+
+#define BLOCK 128 /* samples per block: a block's activations stay in the core's cache */
+
+/* Logits (K, N, A) and values (K, N) of codes (K, N, HW). Returns 0, or -1 if out of memory or
+ * the shape is unsupported. */
+static int forward_range(const Net *net, int N, int begin, int end, const int64_t *codes,
+                         float *logits, float *values) {
+    int hl = net->widths[net->n_layers - 1], A = net->n_actions;
+    Block blk;
+    if (A > HEAD || block_layout(net, BLOCK, NULL, &blk)) return -1;
+    int h2 = 2 * net->widths[0];
+    size_t heads = 2 * (size_t)hl * HEAD + 2 * HEAD;
+    float *mem = get_scratch(blk.floats + heads + 2 * h2);
+    if (!mem) return -1;
+    block_layout(net, BLOCK, mem + heads + 2 * h2, &blk);
+    float *head_w = mem, *head_b = mem + 2 * hl * HEAD, *base = mem + heads, *urgency = base + h2;
+    for (int k = 0; k < net->K; k++) {
+        padded_heads(net, k, head_w, head_b);
+        first_layer_terms(net, k, base, urgency);
+        for (int s0 = begin; s0 < end; s0 += BLOCK) {
+            int n = end - s0 < BLOCK ? end - s0 : BLOCK;
+            long at = (long)k * N + s0;
+            first_layer(net, k, codes + at * net->HW, n, base, urgency, blk.acts[0][0]);
+            for (int side = 0; side < 2; side++)
+                tower_forward(net, side, k, n, blk.acts[side], blk.ld[side], head_w + side * hl * HEAD,
+                              head_b + side * HEAD, blk.out[side]);
+            for (int s = 0; s < n; s++) {
+                memcpy(logits + (at + s) * A, blk.out[0] + s * HEAD, A * sizeof(float));
+                values[at + s] = blk.out[1][s * HEAD];
+            }
+        }
+    }
+    return 0;
+}
+
+typedef struct {
+    const Net *net;
+    int N, n_parts;
+    const int64_t *codes;
+    float *logits, *values;
+    int failed;
+} ForwardJob;
+
+static void forward_part(void *job_ptr, int part) {
+    ForwardJob *job = job_ptr;
+    int begin = (int)((long)job->N * part / job->n_parts);
+    int end = (int)((long)job->N * (part + 1) / job->n_parts);
+    if (forward_range(job->net, job->N, begin, end, job->codes, job->logits, job->values))
+        job->failed = 1;
+}
+
+/* Logits (K, N, A) and values (K, N) of codes (K, N, HW), the samples split over up to
+ * n_threads threads. Returns 0, or -1 if out of memory or the shape is unsupported. */
+int forward(const Net *net, int N, const int64_t *codes, float *logits, float *values,
+            int n_threads) {
+    ForwardJob job = {net, N, 1, codes, logits, values, 0};
+    int parts = (net->K * N) / 64; /* a part of fewer samples costs more to hand over */
+    job.n_parts = parts < 1 ? 1 : parts < n_threads ? parts : n_threads;
+    if (job.n_parts > N) job.n_parts = N > 0 ? N : 1;
+    run_parallel(forward_part, &job, job.n_parts);
+    return job.failed ? -1 : 0;
+}
+
+/* Gumbel-max samples of n categorical distributions over A logits, given uniform draws u (n, A)
+ * (as ppo._sample: argmax of logits - log(-log(u)), u clamped to [1e-12, 1]), and the
+ * log-probability of each sample. */
+void sample(int n, int A, const float *logits, const float *u, int64_t *action, float *logp) {
+    for (int s = 0; s < n; s++) {
+        const float *l = logits + (long)s * A, *r = u + (long)s * A;
+        int best = 0;
+        float best_v = -INFINITY, top = l[0];
+        for (int a = 0; a < A; a++) {
+            float ua = r[a] < 1e-12f ? 1e-12f : r[a] > 1.0f ? 1.0f : r[a];
+            float v = l[a] - logf(-logf(ua));
+            if (v > best_v) best_v = v, best = a;
+            top = l[a] > top ? l[a] : top;
+        }
+        float z = 0.0f;
+        for (int a = 0; a < A; a++) z += expf(l[a] - top);
+        action[s] = best;
+        logp[s] = l[best] - top - logf(z);
+    }
+}
+
+/* A minibatch: samples index[0..N) of the rollout's, whose arrays are (K, n_samples) (codes
+ * (K, n_samples, HW)): actions, their log-probabilities when played, advantages (normalised per
+ * member over the minibatch here), returns and value estimates. */
+typedef struct {
+    const int64_t *codes, *act;
+    const float *logp, *adv, *ret, *val;
+    const int64_t *index;
+    long n_samples;
+    int N;
+} Batch;
+
+/* Member k's block of minibatch positions [begin, begin + n), gathered. */
+typedef struct {
+    int64_t *codes, *act;
+    float *logp, *adv, *ret, *val;
+} Gathered;
+
+static void gather(const Batch *b, int hw, int k, int begin, int n, float adv_mean, float adv_scale,
+                   const Gathered *g) {
+    for (int s = 0; s < n; s++) {
+        long i = (long)k * b->n_samples + b->index[begin + s];
+        memcpy(g->codes + (long)s * hw, b->codes + i * hw, hw * sizeof(int64_t));
+        g->act[s] = b->act[i];
+        g->logp[s] = b->logp[i];
+        g->adv[s] = (b->adv[i] - adv_mean) * adv_scale;
+        g->ret[s] = b->ret[i];
+        g->val[s] = b->val[i];
+    }
+}
+
+/* Where ppo_grads writes the gradients, shaped as the weights (views into a flat gradient
+ * buffer, overwritten), and stats (3, K): policy loss, value loss and entropy. */
+typedef struct {
+    float *w_in, *b_in;
+    float *const *w_hidden, *const *b_hidden;
+    float *w_actor, *b_actor, *w_critic, *b_critic;
+    float *stats;
+    uint8_t *touched; /* (K*HW*n_channels) set for each first-layer row given a gradient */
+} Grads;
+
+/* The loss of a block's outputs and its gradient with respect to them, in place: out[0] (n,
+ * HEAD) logits become d loss / d logits, out[1]'s column 0 d loss / d value. */
+static void loss_grad(int n, int A, float *const *out, const int64_t *act, const float *logp_old,
+                      const float *adv, const float *ret, const float *val, float clip,
+                      float ent_coef, float vf_coef, float total, double *stats) {
+    for (int s = 0; s < n; s++) {
+        float *l = out[0] + s * HEAD;
+        float top = l[0];
+        for (int a = 1; a < A; a++) top = l[a] > top ? l[a] : top;
+        float z = 0.0f, logp[HEAD], p[HEAD];
+        for (int a = 0; a < A; a++) z += expf(l[a] - top);
+        float lz = logf(z), entropy = 0.0f;
+        for (int a = 0; a < A; a++) {
+            logp[a] = l[a] - top - lz;
+            p[a] = expf(logp[a]);
+            entropy -= p[a] * logp[a];
+        }
+        float ratio = expf(logp[act[s]] - logp_old[s]);
+        float surr = ratio * adv[s];
+        float rc = ratio < 1 - clip ? 1 - clip : ratio > 1 + clip ? 1 + clip : ratio;
+        float surr_clipped = rc * adv[s];
+        stats[0] -= (surr < surr_clipped ? surr : surr_clipped) / total;
+        stats[2] += entropy / total;
+        float g_logp = surr <= surr_clipped ? surr * (-1.0f / total) : 0.0f;
+        for (int a = 0; a < A; a++)
+            l[a] = p[a] * (logp[a] + entropy) * (ent_coef / total) - g_logp * p[a];
+        for (int a = A; a < HEAD; a++) l[a] = 0.0f;
+        l[act[s]] += g_logp;
+
+        float *v = out[1] + s * HEAD;
+        float d = v[0] - val[s];
+        float dc = d < -clip ? -clip : d > clip ? clip : d;
+        float err = v[0] - ret[s], err_clipped = val[s] + dc - ret[s];
+        float lv = err * err, lvc = err_clipped * err_clipped;
+        stats[1] += 0.5f * (lv > lvc ? lv : lvc) / total;
+        float g_clipped = fabsf(d) <= clip ? err_clipped : 0.0f;
+        float g = lv > lvc ? err : lv < lvc ? g_clipped : 0.5f * (err + g_clipped);
+        v[0] = g * (vf_coef / total);
+        for (int a = 1; a < HEAD; a++) v[a] = 0.0f;
+    }
+}
+
+/* The gradient of the PPO loss of the minibatch (see ppo.py's ppo_grads) from its positions
+ * [begin, end): each member's loss is the mean over the whole minibatch, so the parts of a
+ * minibatch sum to its gradient. Returns 0, or -1 if out of memory or the shape is unsupported. */
+static int ppo_grads_range(const Net *net, const Batch *batch, int begin, int end, float clip,
+                           float ent_coef, float vf_coef, const Grads *grads) {
+    float total = (float)batch->N;
+    int L = net->n_layers, K = net->K, A = net->n_actions, hw = net->HW, nc = net->n_channels;
+    int h0 = net->widths[0], h2 = 2 * h0, hl = net->widths[L - 1];
+    Block blk;
+    if (A > HEAD || block_layout(net, BLOCK, NULL, &blk)) return -1;
+    int wmax = max_width(net);
+    size_t heads = 4 * (size_t)hl * HEAD + 4 * HEAD;
+    size_t extra = heads + 2 * (size_t)BLOCK * wmax + (size_t)(wmax + HEAD) * (wmax + HEAD) + 3 * h2;
+    extra += (size_t)BLOCK * (2 * hw + 6); /* the gathered block */
+    float *mem = get_scratch(blk.floats + extra);
+    if (!mem) return -1;
+    block_layout(net, BLOCK, mem + extra, &blk);
+    /* the gathered block first: int64 codes (BLOCK, HW) and actions, then its floats */
+    int64_t *g_codes = (int64_t *)mem;
+    float *g_rest = (float *)(g_codes + (size_t)BLOCK * (hw + 1));
+    Gathered g_blk = {g_codes, g_codes + (size_t)BLOCK * hw, g_rest, g_rest + BLOCK,
+                      g_rest + 2 * BLOCK, g_rest + 3 * BLOCK};
+    float *head_w = g_rest + 4 * BLOCK, *head_b = head_w + 2 * hl * HEAD;
+    float *g_head_w = head_b + 2 * HEAD, *g_head_b = g_head_w + 2 * hl * HEAD;
+    float *g_a = g_head_b + 2 * HEAD, *g_b = g_a + (size_t)BLOCK * wmax;
+    float *w_t = g_b + (size_t)BLOCK * wmax;
+    float *base = w_t + (size_t)(wmax + HEAD) * (wmax + HEAD), *urgency = base + h2;
+
+    for (int i = 0; i + 1 < L; i++) {
+        memset(grads->w_hidden[i], 0, sizeof(float) * 2 * K * net->widths[i] * net->widths[i + 1]);
+        memset(grads->b_hidden[i], 0, sizeof(float) * 2 * K * net->widths[i + 1]);
+    }
+    memset(grads->w_in, 0, sizeof(float) * K * hw * nc * h2);
+    memset(grads->touched, 0, (size_t)K * hw * nc);
+    memset(grads->b_in, 0, sizeof(float) * K * h2);
+    for (int k = 0; k < K; k++) {
+        double stats[3] = {0, 0, 0};
+        padded_heads(net, k, head_w, head_b);
+        first_layer_terms(net, k, base, urgency);
+        memset(g_head_w, 0, sizeof(float) * (2 * hl * HEAD + 2 * HEAD));
+        float *g_bias = grads->b_in + (long)k * h2, *g_w = grads->w_in + (long)k * hw * nc * h2;
+        float *g_urg = urgency + h2;
+        memset(g_urg, 0, h2 * sizeof(float));
+        uint8_t *touched = grads->touched + (long)k * hw * nc;
+        /* advantages normalised over the whole minibatch (torch's std: N - 1) */
+        double sum = 0.0, sq = 0.0;
+        for (int s = 0; s < batch->N; s++) sum += batch->adv[(long)k * batch->n_samples + batch->index[s]];
+        double mean = sum / batch->N;
+        for (int s = 0; s < batch->N; s++) {
+            double d = batch->adv[(long)k * batch->n_samples + batch->index[s]] - mean;
+            sq += d * d;
+        }
+        double std = batch->N > 1 ? sqrt(sq / (batch->N - 1)) : NAN;
+        float adv_scale = (float)(1.0 / (std + 1e-8));
+        for (int s0 = begin; s0 < end; s0 += BLOCK) {
+            int n = end - s0 < BLOCK ? end - s0 : BLOCK;
+            gather(batch, hw, k, s0, n, (float)mean, adv_scale, &g_blk);
+            const int64_t *codes = g_blk.codes;
+            first_layer(net, k, codes, n, base, urgency, blk.acts[0][0]);
+            for (int side = 0; side < 2; side++)
+                tower_forward(net, side, k, n, blk.acts[side], blk.ld[side], head_w + side * hl * HEAD,
+                              head_b + side * HEAD, blk.out[side]);
+            loss_grad(n, A, blk.out, g_blk.act, g_blk.logp, g_blk.adv, g_blk.ret, g_blk.val, clip,
+                      ent_coef, vf_coef, total, stats);
+
+            for (int side = 0; side < 2; side++) {
+                float *const *acts = blk.acts[side];
+                const long *ld = blk.ld[side];
+                long m = (long)side * K + k;
+                /* output layer: its weight gradient, then the gradient into the last layer */
+                float *gw = g_head_w + side * hl * HEAD, *gb = g_head_b + side * HEAD;
+                gemm(hl, HEAD, n, acts[L - 1], 1, ld[L - 1], blk.out[side], HEAD, gw, HEAD, NULL, 1);
+                for (int s = 0; s < n; s++)
+                    for (int a = 0; a < HEAD; a++) gb[a] += blk.out[side][s * HEAD + a];
+                const float *hwt = head_w + side * hl * HEAD;
+                for (int i = 0; i < hl; i++)
+                    for (int a = 0; a < HEAD; a++) w_t[a * hl + i] = hwt[i * HEAD + a];
+                gemm(n, hl, HEAD, blk.out[side], HEAD, 1, w_t, hl, g_a, hl, NULL, 0);
+                for (int i = L - 2; i >= 0; i--) {
+                    int wi = net->widths[i], wo = net->widths[i + 1];
+                    for (int s = 0; s < n; s++) tanh_backward(g_a + s * wo, acts[i + 1] + s * ld[i + 1], wo);
+                    gemm(wi, wo, n, acts[i], 1, ld[i], g_a, wo, grads->w_hidden[i] + m * wi * wo, wo,
+                         NULL, 1);
+                    float *gbh = grads->b_hidden[i] + m * wo;
+                    for (int s = 0; s < n; s++) add_row(gbh, g_a + s * wo, wo);
+                    const float *w = net->w_hidden[i] + m * wi * wo;
+                    for (int r = 0; r < wi; r++)
+                        for (int c = 0; c < wo; c++) w_t[c * wi + r] = w[r * wo + c];
+                    gemm(n, wi, wo, g_a, wo, 1, w_t, wi, g_b, wi, NULL, 0);
+                    float *t = g_a;
+                    g_a = g_b, g_b = t;
+                }
+                /* into the first layer's half of this side (reusing its slot in the block) */
+                float *x = acts[0];
+                for (int s = 0; s < n; s++) {
+                    float *xs = x + s * h2, *gs = g_a + s * h0;
+                    for (int j = 0; j < h0; j++) xs[j] = gs[j] * (1.0f - xs[j] * xs[j]);
+                }
+            }
+            /* first layer: blk.acts[0][0] now holds d loss / d pre-activation (n, 2h0) */
+            const float *g = blk.acts[0][0];
+            for (int s = 0; s < n; s++) {
+                const float *gs = g + (long)s * h2;
+                const int64_t *c = codes + (long)s * hw;
+                int urgent = c[0] >= net->n_plain;
+                add_row(g_bias, gs, h2);
+                if (urgent) add_row(g_urg, gs, h2);
+                FOR_CHANGED(net, c, urgent, axpy(g_w + row * h2, diff, gs, h2); touched[row] = 1;)
+            }
+        }
+        /* what every sample's base codes and urgency gave */
+        for (int cell = 0; cell < hw; cell++) {
+            const float *t = net->table + net->base[cell] * nc;
+            float *gc = g_w + (long)cell * nc * h2;
+            for (int ch = 0; ch < nc; ch++)
+                if (t[ch] != 0.0f) axpy(gc + (long)ch * h2, t[ch], g_bias, h2), touched[cell * nc + ch] = 1;
+            add_row(gc + (long)net->urgency * h2, g_urg, h2);
+            touched[cell * nc + net->urgency] = 1;
+        }
+        for (int i = 0; i < hl; i++) {
+            for (int a = 0; a < A; a++) grads->w_actor[((long)k * hl + i) * A + a] = g_head_w[i * HEAD + a];
+            grads->w_critic[(long)k * hl + i] = g_head_w[(hl + i) * HEAD];
+        }
+        for (int a = 0; a < A; a++) grads->b_actor[(long)k * A + a] = g_head_b[a];
+        grads->b_critic[k] = g_head_b[HEAD];
+        for (int q = 0; q < 3; q++) grads->stats[q * K + k] = (float)stats[q];
+    }
+    return 0;
+}
+
+typedef struct {
+    const Net *net;
+    const Batch *batch;
+    int n_parts;
+    float clip, ent_coef, vf_coef;
+    const Grads *grads;
+    int failed;
+} GradsJob;
+
+static void grads_part(void *job_ptr, int part) {
+    GradsJob *job = job_ptr;
+    int N = job->batch->N;
+    int begin = (int)((long)N * part / job->n_parts), end = (int)((long)N * (part + 1) / job->n_parts);
+    if (ppo_grads_range(job->net, job->batch, begin, end, job->clip, job->ent_coef, job->vf_coef,
+                        &job->grads[part]))
+        job->failed = 1;
+}
+
+/* The gradient of the PPO loss of the minibatch, its samples split into n_parts parts on as many
+ * threads: part p writes grads[p] (their sum is the minibatch's gradient, see adam_step) and the
+ * losses of all parts are summed into grads[0].stats. */
+int ppo_grads(const Net *net, const Batch *batch, int n_parts, const Grads *grads, float clip,
+              float ent_coef, float vf_coef) {
+    GradsJob job = {net, batch, n_parts, clip, ent_coef, vf_coef, grads, 0};
+    run_parallel(grads_part, &job, n_parts);
+    for (int p = 1; p < n_parts; p++)
+        for (int i = 0; i < 3 * net->K; i++) grads[0].stats[i] += grads[p].stats[i];
+    return job.failed ? -1 : 0;
+}
+
+/* One optimiser step on the flat weights, as the trainer's torch code does it: the gradient is
+ * the sum of the shards' gradients; each member's part is scaled so that its norm is at most
+ * max_norm; then torch.optim.Adam's update (bias-corrected, eps outside the square root).
+ *
+ * The weights are runs of one member each, covering them all: run r is weights [start, start +
+ * len) of member `member`, runs (4, R) holding start, len, member and row. A run with row >= 0
+ * is a row of the first layer, most of which no observation ever reaches: it is skipped unless
+ * active[row], which is set once a shard's `touched` has it. A skipped row's gradient has always
+ * been zero, so Adam would leave it and its moments unchanged. scale is (K) scratch. */
+void adam_step(int n_shards, float *const *grads, const uint8_t *const *touched, uint8_t *active,
+               int n_runs, const int64_t *runs, int K, float max_norm, float *scale, float *param,
+               float *m, float *v, float lr, float beta1, float beta2, float eps, int64_t step) {
+    const int64_t *start = runs, *len = runs + n_runs, *member = runs + 2 * n_runs,
+                  *row = runs + 3 * n_runs;
+    float *g = grads[0];
+    for (int k = 0; k < K; k++) scale[k] = 0.0f;
+    for (int r = 0; r < n_runs; r++) {
+        if (row[r] >= 0) {
+            for (int s = 0; s < n_shards; s++) active[row[r]] |= touched[s][row[r]];
+            if (!active[row[r]]) continue;
+        }
+        float *restrict x = g + start[r];
+        long nr = len[r], i = 0;
+        for (int s = 1; s < n_shards; s++) add_row(x, grads[s] + start[r], nr);
+        v8 acc = {0};
+        for (; i + 8 <= nr; i += 8) acc += load8(x + i) * load8(x + i);
+        float sq = 0.0f;
+        for (; i < nr; i++) sq += x[i] * x[i];
+        for (int j = 0; j < 8; j++) sq += acc[j];
+        scale[member[r]] += sq;
+    }
+    for (int k = 0; k < K; k++) {
+        float c = max_norm / (sqrtf(scale[k]) + 1e-6f);
+        scale[k] = c < 1.0f ? c : 1.0f;
+    }
+    double bias1 = 1.0 - pow(beta1, (double)step), bias2 = 1.0 - pow(beta2, (double)step);
+    float step_size = (float)(lr / bias1), bias2_sqrt = (float)sqrt(bias2);
+    for (int r = 0; r < n_runs; r++) {
+        if (row[r] >= 0 && !active[row[r]]) continue;
+        float c = scale[member[r]];
+        const float *restrict gr = g + start[r];
+        float *restrict p = param + start[r], *restrict mr = m + start[r], *restrict vr = v + start[r];
+        long nr = len[r];
+        for (long i = 0; i < nr; i++) {
+            float gi = gr[i] * c;
+            mr[i] += (1.0f - beta1) * (gi - mr[i]);
+            vr[i] = vr[i] * beta2 + (1.0f - beta2) * gi * gi;
+            p[i] -= step_size * mr[i] / (sqrtf(vr[i]) / bias2_sqrt + eps);
+        }
+    }
+}
+
+/* Generalised advantage estimation, as ppo.py's loop computes it: T steps of K * per_agent
+ * columns, member k's discounted by gamma[k]; reward and done (T, columns), value (T + 1,
+ * columns) -> adv (T, columns). */
+void gae(int T, int K, long per_agent, const float *reward, const float *done, const float *value,
+         const float *gamma, float lambda, float *adv) {
+    long n = K * per_agent;
+    for (int t = T - 1; t >= 0; t--)
+        for (int k = 0; k < K; k++) {
+            float g = gamma[k], gl = g * lambda;
+            long at = (long)t * n + k * per_agent;
+            const float *restrict r = reward + at, *restrict d = done + at, *restrict v = value + at;
+            const float *restrict v1 = value + at + n, *restrict next = adv + at + n;
+            float *restrict a = adv + at;
+            for (long c = 0; c < per_agent; c++) {
+                float live = 1.0f - d[c];
+                float delta = r[c] + g * v1[c] * live - v[c];
+                a[c] = delta + gl * live * (t + 1 < T ? next[c] : 0.0f);
+            }
+        }
+}

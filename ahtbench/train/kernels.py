@@ -1,0 +1,247 @@
+"""The trainer's fused CPU kernels (`kernels.c`, built by `ahtbench.native`): the population
+network's forward pass, sampling, the PPO gradient, the optimiser step and GAE.
+
+Where they cannot be built, `library()` is None and ppo.py runs the same computation in torch.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import weakref
+from ctypes import POINTER, c_float, c_int, c_void_p
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ahtbench import native
+
+SOURCE = Path(__file__).with_name("kernels.c")
+
+
+class _Net(ctypes.Structure):
+    _fields_ = [
+        *((name, c_int) for name in ("K", "HW", "n_plain", "n_channels", "urgency")),
+        ("n_actions", c_int),
+        ("n_layers", c_int),
+        ("widths", POINTER(c_int)),
+        *((name, c_void_p) for name in ("base", "table", "diff_start", "diff_row", "diff_val")),
+        *((name, c_void_p) for name in ("w_in", "b_in")),
+        ("w_hidden", POINTER(c_void_p)),
+        ("b_hidden", POINTER(c_void_p)),
+        ("w_actor", c_void_p),
+        ("b_actor", c_void_p),
+        ("w_critic", c_void_p),
+        ("b_critic", c_void_p),
+    ]
+
+
+class _Batch(ctypes.Structure):
+    _fields_ = [
+        *((name, c_void_p) for name in ("codes", "act", "logp", "adv", "ret", "val", "index")),
+        ("n_samples", ctypes.c_long),
+        ("N", c_int),
+    ]
+
+
+class _Grads(ctypes.Structure):
+    _fields_ = [
+        ("w_in", c_void_p),
+        ("b_in", c_void_p),
+        ("w_hidden", POINTER(c_void_p)),
+        ("b_hidden", POINTER(c_void_p)),
+        *((name, c_void_p) for name in ("w_actor", "b_actor", "w_critic", "b_critic", "stats")),
+        ("touched", c_void_p),
+    ]
+
+
+@functools.cache
+def library() -> ctypes.CDLL | None:
+    """The compiled kernels, or None where they cannot be built (see `status`)."""
+    lib = native.load(SOURCE)
+    if lib is None:
+        return None
+    lib.set_threads.argtypes = [c_int]
+    lib.set_threads.restype = c_int
+    lib.forward.argtypes = [POINTER(_Net), c_int, c_void_p, c_void_p, c_void_p, c_int]
+    lib.forward.restype = c_int
+    lib.sample.argtypes = [c_int, c_int, c_void_p, c_void_p, c_void_p, c_void_p]
+    lib.sample.restype = None
+    lib.ppo_grads.argtypes = [POINTER(_Net), POINTER(_Batch), c_int, POINTER(_Grads)]
+    lib.ppo_grads.argtypes += [c_float] * 3
+    lib.ppo_grads.restype = c_int
+    lib.adam_step.argtypes = [c_int, *[c_void_p] * 3, c_int, c_void_p, c_int, c_float]
+    lib.adam_step.argtypes += [*[c_void_p] * 4, *[c_float] * 4, ctypes.c_int64]
+    lib.adam_step.restype = None
+    lib.gae.argtypes = [c_int, c_int, ctypes.c_long, *[c_void_p] * 4, c_float, c_void_p]
+    lib.gae.restype = None
+    return lib
+
+
+_threads = 1
+
+
+def set_threads(n: int) -> int:
+    """Let the kernels use n threads (the caller's and n - 1 workers of their own, which spin a
+    little between calls); returns how many they have."""
+    global _threads
+    _threads = library().set_threads(n)
+    return _threads
+
+
+def status() -> str:
+    """'c' where the kernels run, else 'torch' and why."""
+    return native.status(SOURCE, "torch")
+
+
+def _pointers(tensors) -> ctypes.Array:
+    return (c_void_p * len(tensors))(*(t.data_ptr() for t in tensors))
+
+
+def _diffs(table: torch.Tensor, base: torch.Tensor):
+    """Where each cell's table row for each code differs from its base code's, as kernels.c's
+    Net wants it: diff_start (HW * codes + 1,) int32, diff_row and diff_val."""
+    t, b = table.numpy(), base.numpy()
+    diff = t[None, :, :] - t[b][:, None, :]  # (HW, codes, channels)
+    cell, _, channel = np.nonzero(diff)  # in (cell, code, channel) order
+    counts = np.count_nonzero(diff, axis=2).reshape(-1)
+    start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+    row = (cell * t.shape[1] + channel).astype(np.int32)
+    return torch.from_numpy(start), torch.from_numpy(row), torch.from_numpy(diff[diff != 0])
+
+
+class _View:
+    """A PopulationNet's shape and its weight and gradient pointers, built once per net."""
+
+    def __init__(self, net) -> None:
+        widths = [net.w_in.shape[-1] // 2] + [w.shape[-1] for w in net.w_hidden]
+        # The structs hold raw pointers into these.
+        self.keep = (net.base.contiguous(), net.table.contiguous(), *_diffs(net.table, net.base))
+        self.flat = net.flat.data_ptr()
+        self.net = _Net(
+            K=net.k,
+            HW=net.n_cells,
+            n_plain=net.n_plain,
+            n_channels=net.table.shape[1],
+            urgency=net.urgency_channel,
+            n_actions=net.w_actor.shape[-1],
+            n_layers=len(widths),
+            widths=(c_int * len(widths))(*widths),
+            base=self.keep[0].data_ptr(),
+            table=self.keep[1].data_ptr(),
+            diff_start=self.keep[2].data_ptr(),
+            diff_row=self.keep[3].data_ptr(),
+            diff_val=self.keep[4].data_ptr(),
+            w_in=net.w_in.data_ptr(),
+            b_in=net.b_in.data_ptr(),
+            w_hidden=_pointers(net.w_hidden),
+            b_hidden=_pointers(net.b_hidden),
+            w_actor=net.w_actor.data_ptr(),
+            b_actor=net.b_actor.data_ptr(),
+            w_critic=net.w_critic.data_ptr(),
+            b_critic=net.b_critic.data_ptr(),
+        )
+        self.stats = torch.zeros(3, net.k)
+        self.touched = torch.zeros(net.w_in.shape[0] * net.w_in.shape[1], dtype=torch.uint8)
+        self.grads = _Grads(
+            w_in=net.w_in.grad.data_ptr(),
+            b_in=net.b_in.grad.data_ptr(),
+            w_hidden=_pointers([w.grad for w in net.w_hidden]),
+            b_hidden=_pointers([b.grad for b in net.b_hidden]),
+            w_actor=net.w_actor.grad.data_ptr(),
+            b_actor=net.b_actor.grad.data_ptr(),
+            w_critic=net.w_critic.grad.data_ptr(),
+            b_critic=net.b_critic.grad.data_ptr(),
+            stats=self.stats.data_ptr(),
+            touched=self.touched.data_ptr(),
+        )
+
+
+_views: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _view(net) -> _View:
+    view = _views.get(net)
+    if view is None or view.flat != net.flat.data_ptr():
+        view = _views[net] = _View(net)
+    return view
+
+
+def _check(code: int, what: str) -> None:
+    if code != 0:
+        raise MemoryError(f"{SOURCE.name}: {what} failed (out of memory or unsupported shape)")
+
+
+def forward(net, codes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """PopulationNet.forward in C: (K, N, HW) int64 codes -> (K, N, A) logits, (K, N) values."""
+    view = _view(net)
+    codes = codes.contiguous()
+    k, n, _ = codes.shape
+    logits = torch.empty(k, n, view.net.n_actions)
+    values = torch.empty(k, n)
+    lib = library()
+    _check(
+        lib.forward(view.net, n, codes.data_ptr(), logits.data_ptr(), values.data_ptr(), _threads),
+        "forward",
+    )
+    return logits, values
+
+
+def sample(logits: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Gumbel-max actions for logits (..., A) given uniform draws u of the same shape, and their
+    log-probabilities."""
+    logits, u = logits.contiguous(), u.contiguous()
+    action = torch.empty(logits.shape[:-1], dtype=torch.int64)
+    logp = torch.empty(logits.shape[:-1])
+    library().sample(
+        action.numel(), logits.shape[-1], logits.data_ptr(), u.data_ptr(), action.data_ptr(),
+        logp.data_ptr(),
+    )  # fmt: skip
+    return action, logp
+
+
+def batch(samples, index: torch.Tensor) -> _Batch:
+    """The minibatch samples[:, index] for `ppo_grads` (samples: a ppo.Minibatch of contiguous
+    (K, n) arrays; the struct points into them and into index, which must outlive it)."""
+    assert all(x.is_contiguous() for x in samples) and index.is_contiguous()
+    return _Batch(
+        *(x.data_ptr() for x in samples), index.data_ptr(), samples.act.shape[1], len(index)
+    )
+
+
+def ppo_grads(shards, c_batch: _Batch, clip, ent_coef, vf_coef) -> torch.Tensor:
+    """PopulationNet.ppo_grads in C, the minibatch split over len(shards) threads: part p's
+    gradient goes into shards[p]'s `.grad` views (nets on the same weights; their gradients sum
+    to the minibatch's, see adam_step). Returns the (3, K) losses."""
+    views = [_view(s) for s in shards]
+    grads = (_Grads * len(views))(*(v.grads for v in views))
+    _check(
+        library().ppo_grads(views[0].net, c_batch, len(views), grads, clip, ent_coef, vf_coef),
+        "ppo_grads",
+    )
+    return views[0].stats.clone()
+
+
+def adam_step(shards, active, runs, max_norm: float, param, m, v, lr, betas, eps, step: int):
+    """Sum the gradients of the nets `shards` (their `ppo_grads` ran last in C), clip each
+    member's norm to max_norm and take one Adam step on param (flat buffers, see kernels.c's
+    adam_step for runs (4, R) and active)."""
+    views = [_view(s) for s in shards]
+    scale = torch.empty(shards[0].k)
+    library().adam_step(
+        len(shards), _pointers([s.flat_grad for s in shards]),
+        _pointers([w.touched for w in views]), active.data_ptr(), runs.shape[1], runs.data_ptr(),
+        shards[0].k, max_norm, scale.data_ptr(), param.data_ptr(), m.data_ptr(), v.data_ptr(),
+        lr, betas[0], betas[1], eps, step,
+    )  # fmt: skip
+
+
+def gae(reward, done, value, gamma, lam: float) -> torch.Tensor:
+    """Advantages (T, K, P) from rewards and dones (T, K, P), values (T + 1, K, P) and the
+    members' gammas (K)."""
+    t, k, p = reward.shape
+    parts = [x.contiguous() for x in (reward, done, value, gamma)]
+    adv = torch.empty(t, k, p)
+    library().gae(t, k, p, *(x.data_ptr() for x in parts), lam, adv.data_ptr())
+    return adv
