@@ -17,10 +17,12 @@
  */
 #include <math.h>
 #include <pthread.h>
+#include <sched.h>
 #include <stdatomic.h>
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 typedef float v8 __attribute__((vector_size(32)));
 
@@ -151,10 +153,11 @@ static float *get_scratch(size_t n) {
 }
 
 /* A small pool of threads: run_parallel(fn, arg, n) runs fn(arg, 0..n-1), part 0 on the caller
- * and the others on workers, and returns when all are done. Workers spin a while between jobs
- * (a handoff through the kernel costs more than a minibatch's part here) and then sleep. */
+ * and the others on workers, and returns when all are done. Between jobs a worker polls for
+ * WAIT_NS, yielding its core to any other thread that wants it (waking a sleeping thread costs
+ * tens of microseconds, a rollout step's forward pass about a hundred), and then sleeps. */
 #define MAX_THREADS 64
-#define SPINS 200000
+#define WAIT_NS 2000000L
 
 static struct {
     pthread_mutex_t run, lock;
@@ -184,9 +187,14 @@ static void *worker(void *id_ptr) {
     atomic_fetch_add(&pool.ready, 1); /* set_threads waits for this: no job starts before */
     for (;;) {
         unsigned now;
-        for (int spin = 0; (now = atomic_load(&pool.generation)) == seen; spin++) {
+        struct timespec since, t;
+        clock_gettime(CLOCK_MONOTONIC, &since);
+        for (int spin = 1; (now = atomic_load(&pool.generation)) == seen; spin++) {
             cpu_relax();
-            if (spin > SPINS) {
+            if (spin % 64) continue;
+            sched_yield();
+            clock_gettime(CLOCK_MONOTONIC, &t);
+            if ((t.tv_sec - since.tv_sec) * 1000000000L + (t.tv_nsec - since.tv_nsec) > WAIT_NS) {
                 pthread_mutex_lock(&pool.lock);
                 while (atomic_load(&pool.generation) == seen) pthread_cond_wait(&pool.wake, &pool.lock);
                 pthread_mutex_unlock(&pool.lock);
@@ -243,7 +251,9 @@ static void run_parallel(void (*fn)(void *, int), void *arg, int n_parts) {
     pthread_mutex_unlock(&pool.lock);
     fn(arg, 0);
     for (int part = workers + 1; part < n_parts; part++) fn(arg, part); /* more parts than workers */
-    while (atomic_load(&pool.pending) > 0) cpu_relax();
+    for (int spin = 1; atomic_load(&pool.pending) > 0; spin++)
+        if (spin % 64) cpu_relax();
+        else sched_yield(); /* the worker may be waiting for this core */
     pthread_mutex_unlock(&pool.run);
 }
 
