@@ -92,6 +92,8 @@ def status(source: Path, fallback: str) -> str:
 def pointer(x):
     """A ctypes argument for the data of the C-contiguous numpy array x: `x.ctypes.data` costs
     about 3 us a call, this a quarter of that (read-only arrays take the slow way)."""
+    if x.nbytes == 0:  # from_buffer refuses empty buffers; C reads nothing there
+        return ctypes.c_void_p()
     if x.flags.writeable:
         return ctypes.byref(ctypes.c_char.from_buffer(x))
     return ctypes.c_void_p(x.ctypes.data)

@@ -67,6 +67,13 @@ def test_a_state_of_views_and_read_only_arrays_steps_the_same(monkeypatch):
     assert np.array_equal(c[0].pos, numpy[0].pos) and np.array_equal(c[0].cells, numpy[0].cells)
 
 
+def test_no_games_step_to_no_games(backend):
+    state = engine.reset(LAYOUTS["cramped_room"], 3, 0)[np.zeros(3, bool)]
+    new, reward, shaped, done = engine.step(state, np.zeros((0, 2), np.int64))
+    assert new.n_games == 0 and reward.shape == (0,) and shaped.shape == (0, 2)
+    assert cell_codes(new).shape == (2, 0, LAYOUTS["cramped_room"].n_cells)
+
+
 def test_a_source_that_does_not_compile_falls_back_and_says_why(tmp_path, monkeypatch):
     monkeypatch.setenv("AHTBENCH_CACHE", str(tmp_path / "cache"))
     bad = tmp_path / "bad.c"

@@ -1,10 +1,11 @@
 /* Fused CPU kernels for the PPO trainer: the population network's forward pass, Gumbel-max
- * sampling, and the PPO loss's gradient (forward and backward in one call).
+ * sampling, the PPO loss's gradient (forward and backward in one call), clipping with Adam, and
+ * GAE, on a small pool of threads of their own.
  *
- * These compute exactly what `PopulationNet.forward` and `PopulationNet.ppo_grads` compute in
- * torch (the tests compare them), without torch's cost per operation, which at 1,024 samples a
- * minibatch is most of the time. `kernels.py` compiles this file with the system C compiler at
- * first use; without one, the trainer runs the torch code.
+ * These compute what ppo.py's torch code computes (the tests compare them), without torch's cost
+ * per operation, which at 1,024 samples a minibatch is most of the time. ahtbench/native.py
+ * compiles this file with the system C compiler at first use; without one, the trainer runs the
+ * torch code.
  *
  * Shapes follow ppo.py: K members, N samples each, HW cells, A actions; widths[0..L] the hidden
  * widths (h0 = widths[0]); the first layer's actor and critic outputs stand side by side (2*h0);
@@ -399,8 +400,7 @@ static int block_layout(const Net *net, int n, float *mem, Block *b) {
 
 #define BLOCK 128 /* samples per block: a block's activations stay in the core's cache */
 
-/* Logits (K, N, A) and values (K, N) of codes (K, N, HW). Returns 0, or -1 if out of memory or
- * the shape is unsupported. */
+/* Logits and values of samples [begin, end) of each member (see forward). */
 static int forward_range(const Net *net, int N, int begin, int end, const int64_t *codes,
                          float *logits, float *values) {
     int hl = net->widths[net->n_layers - 1], A = net->n_actions;
@@ -564,7 +564,7 @@ static void loss_grad(int n, int A, float *const *out, const int64_t *act, const
 
 /* The gradient of the PPO loss of the minibatch (see ppo.py's ppo_grads) from its positions
  * [begin, end): each member's loss is the mean over the whole minibatch, so the parts of a
- * minibatch sum to its gradient. Returns 0, or -1 if out of memory or the shape is unsupported. */
+ * minibatch sum to its gradient. */
 static int ppo_grads_range(const Net *net, const Batch *batch, int begin, int end, float clip,
                            float ent_coef, float vf_coef, const Grads *grads) {
     float total = (float)batch->N;

@@ -723,8 +723,7 @@ def _train(
         finished: list[float] = []
 
         # Rollout: t_steps joint steps of every game.
-        with torch.no_grad():
-            pre = net.precompute()
+        pre = net.precompute() if kernels.library() is None else None  # the torch code's tables
         for t in range(t_steps):
             x = torch.from_numpy(learner_view(obs))
             obs_buf[t] = x
