@@ -114,7 +114,7 @@ def _save(
 
 
 # Self-play agents train in batched groups of at most this many: on 2 cores the rate is about
-# that of one batch of all of them (25.2k env steps/s in all at 8 members, 22.8k at 35:
+# that of one batch of all of them (58.1k env steps/s in all at 8 members, 60.5k at 35:
 # `ahtbench bench train --members K --threads 2`), with a fraction of the memory, and each
 # group's agents are saved as soon as it finishes.
 POPULATION_GROUP = 8
