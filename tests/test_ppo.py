@@ -281,10 +281,15 @@ def test_the_kernels_advantages_equal_torchs(monkeypatch):
 
 
 def test_the_kernels_sample_what_torch_samples(monkeypatch):
-    logits = torch.randn(4, 500, 6, generator=torch.Generator().manual_seed(0))
-    c, t = _both_paths(monkeypatch, lambda: ppo._sample(logits, torch.Generator().manual_seed(1)))
-    assert torch.equal(c[0], t[0])
+    layout = LAYOUTS["cramped_room"]
+    pop = PopulationNet(nets.PolicyConfig(observation_shape(layout)), [1, 2])
+    with torch.no_grad():  # logits large enough for the samples to vary
+        pop.w_actor.mul_(30.0)
+    codes = torch.from_numpy(cell_codes(late_state("cramped_room", n=300)))
+    c, t = _both_paths(monkeypatch, lambda: pop.act(codes, torch.Generator().manual_seed(1)))
+    assert torch.equal(c[0], t[0]) and len(c[0].unique()) == 6
     torch.testing.assert_close(c[1], t[1], atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(c[2], t[2], atol=1e-5, rtol=1e-5)
 
 
 def _adam_steps(shards_per_step=2, steps=5, resume_at=None):

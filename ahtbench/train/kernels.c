@@ -431,38 +431,10 @@ static int forward_range(const Net *net, int N, int begin, int end, const int64_
     return 0;
 }
 
-typedef struct {
-    const Net *net;
-    int N, n_parts;
-    const int64_t *codes;
-    float *logits, *values;
-    int failed;
-} ForwardJob;
-
-static void forward_part(void *job_ptr, int part) {
-    ForwardJob *job = job_ptr;
-    int begin = (int)((long)job->N * part / job->n_parts);
-    int end = (int)((long)job->N * (part + 1) / job->n_parts);
-    if (forward_range(job->net, job->N, begin, end, job->codes, job->logits, job->values))
-        job->failed = 1;
-}
-
-/* Logits (K, N, A) and values (K, N) of codes (K, N, HW), the samples split over up to
- * n_threads threads. Returns 0, or -1 if out of memory or the shape is unsupported. */
-int forward(const Net *net, int N, const int64_t *codes, float *logits, float *values,
-            int n_threads) {
-    ForwardJob job = {net, N, 1, codes, logits, values, 0};
-    int parts = (net->K * N) / 64; /* a part of fewer samples costs more to hand over */
-    job.n_parts = parts < 1 ? 1 : parts < n_threads ? parts : n_threads;
-    if (job.n_parts > N) job.n_parts = N > 0 ? N : 1;
-    run_parallel(forward_part, &job, job.n_parts);
-    return job.failed ? -1 : 0;
-}
-
 /* Gumbel-max samples of n categorical distributions over A logits, given uniform draws u (n, A)
  * (as ppo._sample: argmax of logits - log(-log(u)), u clamped to [1e-12, 1]), and the
  * log-probability of each sample. */
-void sample(int n, int A, const float *logits, const float *u, int64_t *action, float *logp) {
+static void sample(int n, int A, const float *logits, const float *u, int64_t *action, float *logp) {
     for (int s = 0; s < n; s++) {
         const float *l = logits + (long)s * A, *r = u + (long)s * A;
         int best = 0;
@@ -478,6 +450,46 @@ void sample(int n, int A, const float *logits, const float *u, int64_t *action, 
         action[s] = best;
         logp[s] = l[best] - top - logf(z);
     }
+}
+
+typedef struct {
+    const Net *net;
+    int N, n_parts;
+    const int64_t *codes;
+    float *logits, *values;
+    const float *u; /* NULL: no sampling */
+    int64_t *action;
+    float *logp;
+    int failed;
+} ForwardJob;
+
+static void forward_part(void *job_ptr, int part) {
+    ForwardJob *job = job_ptr;
+    int begin = (int)((long)job->N * part / job->n_parts);
+    int end = (int)((long)job->N * (part + 1) / job->n_parts);
+    if (forward_range(job->net, job->N, begin, end, job->codes, job->logits, job->values))
+        job->failed = 1;
+    else if (job->u)
+        for (int k = 0; k < job->net->K; k++) {
+            long at = (long)k * job->N + begin;
+            int A = job->net->n_actions;
+            sample(end - begin, A, job->logits + at * A, job->u + at * A, job->action + at,
+                   job->logp + at);
+        }
+}
+
+/* Logits (K, N, A) and values (K, N) of codes (K, N, HW), the samples split over up to
+ * n_threads threads; and, given uniform draws u (K, N, A), each sample's action and its
+ * log-probability (else u, action and logp are NULL). Returns 0, or -1 if out of memory or the
+ * shape is unsupported. */
+int forward(const Net *net, int N, const int64_t *codes, float *logits, float *values,
+            const float *u, int64_t *action, float *logp, int n_threads) {
+    ForwardJob job = {net, N, 1, codes, logits, values, u, action, logp, 0};
+    int parts = (net->K * N) / 64; /* a part of fewer samples costs more to hand over */
+    job.n_parts = parts < 1 ? 1 : parts < n_threads ? parts : n_threads;
+    if (job.n_parts > N) job.n_parts = N > 0 ? N : 1;
+    run_parallel(forward_part, &job, job.n_parts);
+    return job.failed ? -1 : 0;
 }
 
 /* A minibatch: samples index[0..N) of the rollout's, whose arrays are (K, n_samples) (codes

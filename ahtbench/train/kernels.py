@@ -64,10 +64,8 @@ def library() -> ctypes.CDLL | None:
         return None
     lib.set_threads.argtypes = [c_int]
     lib.set_threads.restype = c_int
-    lib.forward.argtypes = [POINTER(_Net), c_int, c_void_p, c_void_p, c_void_p, c_int]
+    lib.forward.argtypes = [POINTER(_Net), c_int, *[c_void_p] * 6, c_int]
     lib.forward.restype = c_int
-    lib.sample.argtypes = [c_int, c_int, c_void_p, c_void_p, c_void_p, c_void_p]
-    lib.sample.restype = None
     lib.ppo_grads.argtypes = [POINTER(_Net), POINTER(_Batch), c_int, POINTER(_Grads)]
     lib.ppo_grads.argtypes += [c_float] * 3
     lib.ppo_grads.restype = c_int
@@ -173,32 +171,26 @@ def _check(code: int, what: str) -> None:
         raise MemoryError(f"{SOURCE.name}: {what} failed (out of memory or unsupported shape)")
 
 
-def forward(net, codes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """PopulationNet.forward in C: (K, N, HW) int64 codes -> (K, N, A) logits, (K, N) values."""
+def forward(net, codes: torch.Tensor, u: torch.Tensor | None = None):
+    """PopulationNet.forward in C: (K, N, HW) int64 codes -> (K, N, A) logits, (K, N) values;
+    given uniform draws u (K, N, A), also the Gumbel-max actions (K, N) and their
+    log-probabilities (as ppo._sample)."""
     view = _view(net)
     codes = codes.contiguous()
     k, n, _ = codes.shape
     logits = torch.empty(k, n, view.net.n_actions)
     values = torch.empty(k, n)
-    lib = library()
-    _check(
-        lib.forward(view.net, n, codes.data_ptr(), logits.data_ptr(), values.data_ptr(), _threads),
-        "forward",
-    )
-    return logits, values
-
-
-def sample(logits: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Gumbel-max actions for logits (..., A) given uniform draws u of the same shape, and their
-    log-probabilities."""
-    logits, u = logits.contiguous(), u.contiguous()
-    action = torch.empty(logits.shape[:-1], dtype=torch.int64)
-    logp = torch.empty(logits.shape[:-1])
-    library().sample(
-        action.numel(), logits.shape[-1], logits.data_ptr(), u.data_ptr(), action.data_ptr(),
-        logp.data_ptr(),
-    )  # fmt: skip
-    return action, logp
+    out = [logits, values]
+    if u is not None:
+        u = u.contiguous()
+        out += [torch.empty(k, n, dtype=torch.int64), torch.empty(k, n)]
+    pointers = [x.data_ptr() for x in out]
+    if u is not None:
+        pointers.insert(2, u.data_ptr())
+    else:
+        pointers += [None] * 3
+    _check(library().forward(view.net, n, codes.data_ptr(), *pointers, _threads), "forward")
+    return tuple(out)
 
 
 def batch(samples, index: torch.Tensor) -> _Batch:

@@ -332,12 +332,23 @@ class PopulationNet(nn.Module):
 
         `pre` is `precompute()`'s result, to reuse while the weights do not change."""
         if kernels.library() is not None:
-            return kernels.forward(self, codes)
+            return kernels.forward(self, codes)[:2]
         out = self._layers(codes, pre, sparse=False)[1][-1]
         return out[: self.k].transpose(1, 2), out[self.k :, 0]
 
     def logits(self, codes: torch.Tensor, pre=None) -> torch.Tensor:
         return self.forward(codes, pre)[0]
+
+    @torch.no_grad()
+    def act(self, codes: torch.Tensor, gen: torch.Generator, pre=None):
+        """Sampled actions (K, N), their log-probabilities and the values of (K, N, H*W) codes:
+        one call into the kernels where they are built (`_sample`'s draws, the same sampling)."""
+        if kernels.library() is not None:
+            u = torch.rand((*codes.shape[:2], self.w_actor.shape[-1]), generator=gen)
+            _, value, action, logp = kernels.forward(self, codes, u)
+            return action, logp, value
+        logits, value = self.forward(codes, pre)
+        return (*_sample(logits, gen), value)
 
     @torch.no_grad()
     def ppo_grads(self, samples: Minibatch, index: torch.Tensor, config: PPOConfig) -> torch.Tensor:
@@ -580,8 +591,6 @@ def _sample(logits: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, t
     """Categorical samples by the Gumbel-max trick (one random draw, no normalisation), and
     their log-probabilities."""
     u = torch.rand(logits.shape, generator=gen)
-    if kernels.library() is not None:
-        return kernels.sample(logits, u)
     action = (logits - torch.log(-torch.log(u.clamp_(1e-12, 1.0)))).argmax(-1)
     return action, _log_softmax(logits).gather(-1, action[..., None])[..., 0]
 
@@ -727,9 +736,7 @@ def _train(
         for t in range(t_steps):
             x = torch.from_numpy(learner_view(obs))
             obs_buf[t] = x
-            with torch.no_grad():
-                logits, value = net(x, pre)
-                action, logp = _sample(logits, gen)
+            action, logp, value = net.act(x, gen, pre)
             act_buf[t], logp_buf[t], val_buf[t] = action, logp, value
             a = action.numpy()
             if partners is None:
@@ -893,7 +900,7 @@ def _partner_actions(
     x = torch.from_numpy(np.ascontiguousarray(obs[partner_games]).reshape(m, len(obs) // m, -1))
     with torch.no_grad():
         a = np.empty(len(obs), np.int64)
-        a[partner_games] = _sample(pool.net.logits(x, pool.pre), gen)[0].reshape(-1).numpy()
+        a[partner_games] = pool.net.act(x, gen, pool.pre)[0].reshape(-1).numpy()
     acts = torch.rand(len(obs), generator=gen).numpy() < speed
     return np.where(acts, a, Action.STAY)
 
