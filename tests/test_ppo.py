@@ -332,6 +332,13 @@ def test_a_reloaded_optimiser_continues_exactly(monkeypatch):
     assert torch.equal(_adam_steps(resume_at=3).flat, _adam_steps().flat)
 
 
+def test_the_kernels_use_no_more_threads_than_asked():
+    if kernels.library() is None:
+        pytest.skip(kernels.status())
+    assert kernels.set_threads(3) == 3
+    assert kernels.set_threads(1) == 1 and kernels._threads == 1
+
+
 def test_training_without_the_kernels_is_deterministic_too(monkeypatch):
     monkeypatch.setattr(kernels, "library", lambda: None)
     a, b = train(TINY), train(TINY)

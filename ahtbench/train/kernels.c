@@ -219,7 +219,8 @@ static void pool_after_fork(void) {
 
 static void register_fork(void) { pthread_atfork(NULL, NULL, pool_after_fork); }
 
-/* Start workers for n threads in all (the caller's among them); returns how many there are. */
+/* Start workers for n threads in all (the caller's among them); returns how many of those n
+ * there are. */
 int set_threads(int n) {
     static pthread_once_t once = PTHREAD_ONCE_INIT;
     pthread_once(&once, register_fork);
@@ -233,8 +234,9 @@ int set_threads(int n) {
         pool.n_workers++;
     }
     while (atomic_load(&pool.ready) < pool.n_workers) cpu_relax();
+    int usable = n < pool.n_workers + 1 ? n : pool.n_workers + 1; /* workers are never stopped */
     pthread_mutex_unlock(&pool.run);
-    return pool.n_workers + 1;
+    return usable;
 }
 
 static void run_parallel(void (*fn)(void *, int), void *arg, int n_parts) {
