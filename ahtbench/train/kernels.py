@@ -178,19 +178,13 @@ def forward(net, codes: torch.Tensor, u: torch.Tensor | None = None):
     view = _view(net)
     codes = codes.contiguous()
     k, n, _ = codes.shape
-    logits = torch.empty(k, n, view.net.n_actions)
-    values = torch.empty(k, n)
-    out = [logits, values]
+    logits, values = torch.empty(k, n, view.net.n_actions), torch.empty(k, n)
+    action = logp = None
     if u is not None:
-        u = u.contiguous()
-        out += [torch.empty(k, n, dtype=torch.int64), torch.empty(k, n)]
-    pointers = [x.data_ptr() for x in out]
-    if u is not None:
-        pointers.insert(2, u.data_ptr())
-    else:
-        pointers += [None] * 3
-    _check(library().forward(view.net, n, codes.data_ptr(), *pointers, _threads), "forward")
-    return tuple(out)
+        u, action, logp = u.contiguous(), torch.empty(k, n, dtype=torch.int64), torch.empty(k, n)
+    args = [x.data_ptr() if x is not None else None for x in (logits, values, u, action, logp)]
+    _check(library().forward(view.net, n, codes.data_ptr(), *args, _threads), "forward")
+    return (logits, values) if u is None else (logits, values, action, logp)
 
 
 def batch(samples, index: torch.Tensor) -> _Batch:
