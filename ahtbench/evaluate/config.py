@@ -1,0 +1,112 @@
+"""What `ahtbench evaluate` does: its defaults and its options."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from ahtbench.sandbox import Limits
+
+# returns of one (partner, layout, seat) have a median standard deviation of 28 points with the
+# bundled behaviour-cloned MLP (9 with the scripted chef), so the 95% CI of a typical (median)
+# partner's mean over its 200 episodes is +-4.0 points (+-1.2 with the chef); 50 per seat would
+# give +-5.7.
+DEFAULT_EPISODES = 100
+DEFAULT_SEED = 0
+DEFAULT_DB = "results/ahtbench.sqlite"
+DEFAULT_PARTNERS_MODULE = "ahtbench.partners"
+HELD_OUT = "held-out"
+BOOTSTRAP_REPS = 2000
+STATS_SEED = 0
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """What `ahtbench evaluate` does; the command line is generated from these fields."""
+
+    path: str = field(metadata={"help": "agent .py file or checkpoint .pt to evaluate"})
+    layouts: tuple[str, ...] | None = field(
+        default=None,
+        metadata={
+            "help": "layouts to evaluate on (default: all five, or a checkpoint's own layout)"
+        },
+    )
+    partners: str = field(
+        default="*",
+        metadata={
+            "metavar": "GLOB",
+            "help": "only held-out partners whose id matches this glob, e.g. 'chef-slowed-*'",
+        },
+    )
+    episodes: int = field(
+        default=DEFAULT_EPISODES,
+        metadata={
+            "metavar": "N",
+            "help": f"episodes per partner, layout and seat (default: {DEFAULT_EPISODES})",
+        },
+    )
+    seed: int = field(
+        default=DEFAULT_SEED,
+        metadata={
+            "metavar": "S",
+            "help": "evaluation seed; every run's seed is derived from it and recorded",
+        },
+    )
+    name: str | None = field(
+        default=None,
+        metadata={
+            "metavar": "NAME",
+            "help": "name to store the results under (default: the file name without extension)",
+        },
+    )
+    workers: int = field(
+        default=1,
+        metadata={
+            "metavar": "N",
+            "help": "processes playing pairs in parallel (each with its own submission process)",
+        },
+    )
+    db: str = field(default=DEFAULT_DB, metadata={"metavar": "PATH", "help": "SQLite results file"})
+    json: str | None = field(
+        default=None, metadata={"metavar": "PATH", "help": "also write a JSON summary here"}
+    )
+    registry: str = field(
+        default=DEFAULT_PARTNERS_MODULE,
+        metadata={"metavar": "MODULE", "help": "Python module of the partner registry"},
+    )
+    reference: bool = field(
+        default=False,
+        metadata={
+            "help": "store this submission as a reference entry: its returns set normalizers"
+        },
+    )
+    load_timeout: float = field(
+        default=Limits.load_s,
+        metadata={
+            "metavar": "S",
+            "help": "seconds the submission may take to import and make its agent for a layout",
+        },
+    )
+    call_timeout: float = field(
+        default=Limits.call_s,
+        metadata={"metavar": "S", "help": "seconds one reset() or act() call may take"},
+    )
+    time_budget: float = field(
+        default=Limits.total_s,
+        metadata={
+            "metavar": "S",
+            "help": "seconds all of the submission's calls may take together",
+        },
+    )
+    memory_mb: int = field(
+        default=Limits.memory_mb,
+        metadata={"metavar": "MIB", "help": "address-space limit of the submission process in MiB"},
+    )
+
+    @property
+    def limits(self) -> Limits:
+        return Limits(
+            load_s=self.load_timeout,
+            call_s=self.call_timeout,
+            total_s=self.time_budget,
+            memory_mb=self.memory_mb,
+        )

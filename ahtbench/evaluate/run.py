@@ -1,0 +1,216 @@
+"""`evaluate`: plan the pairs a submission lacks, play them, store them, summarize."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from ahtbench import __version__
+from ahtbench.errors import UserError
+from ahtbench.evaluate.config import DEFAULT_EPISODES, DEFAULT_SEED, EvalConfig
+from ahtbench.evaluate.pairs import Pair, game_seed
+from ahtbench.evaluate.partner_set import PartnerSet
+from ahtbench.evaluate.references import (
+    REFERENCES,
+    Reference,
+    _reference_record,
+    _reference_returns,
+)
+from ahtbench.evaluate.summary import summarize
+from ahtbench.evaluate.workers import Task, _Players, play_tasks
+from ahtbench.hashing import sha256_file
+from ahtbench.overcooked.layouts import LAYOUTS, get_layout
+from ahtbench.sandbox import Limits, Sandbox
+from ahtbench.store import Store, SubmissionRecord, now
+from ahtbench.submission import Submission, SubmissionError, inspect_submission
+
+
+@dataclass(frozen=True)
+class Progress:
+    """Callbacks for a progress display: start(total runs), advance(runs, episodes), note(text)."""
+
+    start: Callable[[int], None] = lambda total: None
+    advance: Callable[[int, int], None] = lambda runs, episodes: None
+    note: Callable[[str], None] = lambda text: None
+
+
+def resolve_layouts(requested: Iterable[str] | None, submission: Submission) -> tuple[str, ...]:
+    """Canonical layout names to evaluate on (classic layouts only: partners exist for those)."""
+    if not requested:
+        return submission.layouts or tuple(LAYOUTS)
+    names = []
+    for name in requested:
+        layout = get_layout(name)
+        if layout.name not in LAYOUTS:
+            raise UserError(
+                f"layout {name!r} has no partners; held-out partners exist for {', '.join(LAYOUTS)}"
+            )
+        if layout.name not in names:
+            names.append(layout.name)
+    if submission.layouts and set(names) - set(submission.layouts):
+        raise UserError(
+            f"{submission.describe()} plays only {', '.join(submission.layouts)}; "
+            "drop the other --layouts"
+        )
+    return tuple(names)
+
+
+@dataclass
+class Evaluation:
+    """What `evaluate` did: the store rows and summary of one submission's evaluation."""
+
+    config: EvalConfig
+    submission: Submission
+    submission_id: int
+    record: SubmissionRecord
+    partner_set_version: str
+    layouts: tuple[str, ...]
+    pairs: list[Pair]
+    skipped: int
+    summary: dict
+
+
+def evaluate(
+    config: EvalConfig,
+    partner_set: PartnerSet | None = None,
+    references: Sequence[Reference] = REFERENCES,
+    progress: Progress = Progress(),
+) -> Evaluation:
+    """Evaluate a submission against the held-out partners and store every episode.
+
+    Args:
+        config: what to evaluate and how.
+        partner_set: the registry (default: the module named by config.registry).
+        references: reference entries played (once per results file) for partners that have no
+            reference result yet.
+        progress: display callbacks.
+
+    Raises:
+        SubmissionError: the submission failed; runs finished before are kept.
+        UserError: bad options (layouts, partner glob, episodes, results file).
+    """
+    if config.episodes < 1:
+        raise UserError(f"--episodes must be at least 1, got {config.episodes}")
+    if config.workers < 1:
+        raise UserError(f"--workers must be at least 1, got {config.workers}")
+    submission = inspect_submission(config.path)
+    layouts = resolve_layouts(config.layouts, submission)
+    partner_set = partner_set or PartnerSet(config.registry)
+    specs = partner_set.held_out(layouts, config.partners)
+    for spec in specs:  # a partner that cannot be built (a missing asset) fails before any run
+        partner_set.build(spec.id)
+    pairs = [
+        Pair(s.id, str(s.category), s.layout, config.episodes, game_seed(config.seed, s.layout))
+        for s in specs
+    ]
+
+    players = _Players()
+    try:
+        progress.note(f"loading {submission.describe()}")
+        # Load every layout up front: a broken submission fails before any run, and the files
+        # it opens while loading (checkpoints, helper modules) become part of its fingerprint.
+        sandbox = Sandbox(submission, config.limits)
+        players.sandbox = sandbox
+        for layout in layouts:
+            sandbox.load(layout)
+        inputs = {p: sha256_file(p) for p in sorted(sandbox.inputs) if Path(p).is_file()}
+        inputs.pop(str(submission.path), None)
+        record = SubmissionRecord(
+            name=config.name or submission.default_name,
+            kind=submission.kind,
+            path=str(submission.path),
+            sha256=submission.sha256,
+            inputs=inputs,
+            ahtbench_version=__version__,
+            partner_set_version=partner_set.version,
+            is_reference=config.reference,
+        )
+        with Store(config.db) as store:
+            sub_id = store.submission_id(record)
+            done = store.finished(sub_id)
+            todo = [p for p in pairs if not set(p.runs()) <= done]
+            tasks = [Task(p, submission, partner_set.module_name, config.limits) for p in todo]
+            tasks += _reference_tasks(store, partner_set, specs, references)
+            if config.workers > 1:
+                players.close()
+            progress.start(2 * len(tasks))
+            _run_tasks(store, tasks, config, players, partner_set, sub_id, progress)
+            summary = summarize(store, sub_id, pairs, partner_set.version, references)
+            summary["seed"] = config.seed
+    finally:
+        players.close()
+    evaluation = Evaluation(
+        config,
+        submission,
+        sub_id,
+        record,
+        partner_set.version,
+        layouts,
+        pairs,
+        len(pairs) - len(todo),
+        summary,
+    )
+    if config.json:
+        Path(config.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(config.json).write_text(json.dumps(summary, indent=2) + "\n")
+    return evaluation
+
+
+def _run_tasks(
+    store: Store,
+    tasks: list[Task],
+    config: EvalConfig,
+    players: _Players,
+    partner_set: PartnerSet,
+    sub_id: int,
+    progress: Progress,
+) -> None:
+    ids: dict[str, int] = {}
+    total_agent_s = 0.0
+    for task, outcome in play_tasks(tasks, config.workers, players):
+        if isinstance(task.agent, Reference):
+            if task.agent.name not in ids:
+                ids[task.agent.name] = store.submission_id(
+                    _reference_record(task.agent, partner_set.version)
+                )
+            target = ids[task.agent.name]
+        else:
+            target = sub_id
+        if isinstance(outcome, SubmissionError):
+            for key in task.pair.runs():
+                store.record_failure(target, key, str(outcome), now(), 0.0)
+            n_done = len(store.finished(sub_id))
+            raise SubmissionError(
+                f"{outcome}; {n_done} finished runs are kept in {config.db}, rerun to resume"
+            )
+        store.record_runs(target, list(zip(task.pair.runs(), outcome.run_results(), strict=True)))
+        total_agent_s += outcome.agent_s
+        progress.advance(2, 2 * task.pair.episodes)
+        if total_agent_s > config.limits.total_s:
+            raise SubmissionError(
+                f"submission {Path(config.path).name}: used up its total time budget of "
+                f"{config.limits.total_s:g} s (all workers together)"
+            )
+
+
+def _reference_tasks(
+    store: Store, partner_set: PartnerSet, specs: list, references: Sequence[Reference]
+) -> list[Task]:
+    """Reference tasks for every (partner, layout) that has no reference result yet."""
+    have = _reference_returns(store, partner_set.version, references)
+    tasks = []
+    for reference in references:
+        for s in specs:
+            if (s.id, s.layout) in have:
+                continue
+            pair = Pair(
+                s.id,
+                str(s.category),
+                s.layout,
+                DEFAULT_EPISODES,
+                game_seed(DEFAULT_SEED, s.layout),
+            )
+            tasks.append(Task(pair, reference, partner_set.module_name, Limits()))
+    return tasks
