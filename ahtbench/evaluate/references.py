@@ -1,4 +1,9 @@
-"""Reference entries: trusted agents whose returns set the normalizers, and their stored runs."""
+"""Reference entries: trusted agents whose returns set the normalizers, and their stored runs.
+
+Two kinds: the floor (`FLOOR`, the always-stay agent), whose return with a partner is what the
+partner achieves alone (`R_floor`), and every other reference (the scripted chef, submissions
+evaluated with ``--reference``), whose best return with a partner is `R_ref`.
+"""
 
 from __future__ import annotations
 
@@ -21,19 +26,31 @@ class Reference:
     Attributes:
         name: its name in the results store.
         factory: "module:attr" of a callable layout -> Agent.
+        floor: True for the floor reference (its returns are `R_floor`, never `R_ref`).
     """
 
     name: str
     factory: str
+    floor: bool = False
 
     def make(self, layout: str):
         module, _, attr = self.factory.partition(":")
         return getattr(importlib.import_module(module), attr)(layout)
 
 
-# The built-in reference, evaluated with the default episodes and seed for every partner that
-# has no reference result in the results file yet.
-REFERENCES = (Reference("reference:chef", "ahtbench.scripted:ScriptedChef"),)
+# The built-in references, evaluated with the default episodes and seed, once per results file:
+# the chef for every partner that has no (non-floor) reference result yet, the floor for every
+# partner without a floor result. Their names and run keys are what other results files and
+# tools look for: keep them stable.
+CHEF = Reference("reference:chef", "ahtbench.scripted:ScriptedChef")
+FLOOR = Reference("reference:floor", "ahtbench.evaluate.floor:AlwaysStay", floor=True)
+REFERENCES = (CHEF, FLOOR)
+
+
+def with_floor(references: Sequence[Reference]) -> tuple[Reference, ...]:
+    """`references`, plus `FLOOR` when none of them is a floor: every evaluation has one."""
+    references = tuple(references)
+    return references if any(r.floor for r in references) else (*references, FLOOR)
 
 
 def _reference_record(reference: Reference, partner_set_version: str) -> SubmissionRecord:
@@ -51,13 +68,14 @@ def _reference_record(reference: Reference, partner_set_version: str) -> Submiss
     )
 
 
-def _reference_returns(
-    store: Store, partner_set_version: str, references: Sequence[Reference] = REFERENCES
-) -> dict[tuple[str, str], float]:
-    """(partner id, layout) -> best mean return of any reference entry (seats pooled).
+def _reference_means(
+    store: Store, partner_set_version: str, references: Sequence[Reference]
+) -> list[tuple[str, str, str, float]]:
+    """(name, partner id, layout, mean return with both seats pooled) of every current reference
+    submission with both seats stored.
 
-    Reference entries are the built-in `references` as their code is now (results of an older
-    version of their code are ignored) and any submission evaluated with ``--reference``.
+    Built-in references count as their code is now (results of an older version of their code
+    are ignored); any submission evaluated with ``--reference`` counts as it is.
     """
     current = {r.name: _reference_record(r, partner_set_version).fingerprint for r in references}
     rows = store.db.execute(
@@ -68,10 +86,39 @@ def _reference_returns(
         "GROUP BY r.partner_id, r.layout, r.submission_id",
         (partner_set_version, __version__),
     )
+    return [
+        (name, partner_id, layout, float(mean))
+        for partner_id, layout, kind, name, fingerprint, mean, seats in rows
+        if seats == 2 and not (kind == "reference" and current.get(name) != fingerprint)
+    ]
+
+
+def _reference_returns(
+    store: Store, partner_set_version: str, references: Sequence[Reference] = REFERENCES
+) -> dict[tuple[str, str], float]:
+    """(partner id, layout) -> `R_ref`: the best mean return (seats pooled) of any reference
+    entry except the floor: the built-in `references` and any submission evaluated with
+    ``--reference``."""
+    references = with_floor(references)
+    floors = {r.name for r in references if r.floor}
     best: dict[tuple[str, str], float] = {}
-    for partner_id, layout, kind, name, fingerprint, mean, seats in rows:
-        if seats < 2 or (kind == "reference" and current.get(name) != fingerprint):
-            continue
-        key = (partner_id, layout)
-        best[key] = max(best.get(key, -np.inf), mean)
+    for name, partner_id, layout, mean in _reference_means(store, partner_set_version, references):
+        if name not in floors:
+            best[(partner_id, layout)] = max(best.get((partner_id, layout), -np.inf), mean)
     return best
+
+
+def floor_returns(
+    store: Store, partner_set_version: str, references: Sequence[Reference] = REFERENCES
+) -> dict[tuple[str, str], float]:
+    """(partner id, layout) -> `R_floor`: the mean return (seats pooled) of the partner with the
+    floor reference, i.e. what it achieves alone."""
+    references = with_floor(references)
+    floors = {r.name for r in references if r.floor}
+    return {
+        (partner_id, layout): mean
+        for name, partner_id, layout, mean in _reference_means(
+            store, partner_set_version, references
+        )
+        if name in floors
+    }

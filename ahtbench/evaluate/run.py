@@ -17,6 +17,8 @@ from ahtbench.evaluate.references import (
     Reference,
     _reference_record,
     _reference_returns,
+    floor_returns,
+    with_floor,
 )
 from ahtbench.evaluate.summary import summarize
 from ahtbench.evaluate.workers import Task, _Players, play_tasks
@@ -198,10 +200,13 @@ def _run_tasks(
 def _reference_tasks(
     store: Store, partner_set: PartnerSet, specs: list, references: Sequence[Reference]
 ) -> list[Task]:
-    """Reference tasks for every (partner, layout) that has no reference result yet."""
-    have = _reference_returns(store, partner_set.version, references)
+    """Reference tasks: the floor for every (partner, layout) without a floor result yet, the
+    other references for every (partner, layout) without a (non-floor) reference result yet."""
+    have_ref = _reference_returns(store, partner_set.version, references)
+    have_floor = floor_returns(store, partner_set.version, references)
     tasks = []
-    for reference in references:
+    for reference in with_floor(references):
+        have = have_floor if reference.floor else have_ref
         for s in specs:
             if (s.id, s.layout) in have:
                 continue
