@@ -6,8 +6,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ahtbench import store as store_module
 from ahtbench.store import RunKey, RunResult, Store, StoreError, SubmissionRecord
+from ahtbench.store import schema as store_module
 
 
 def _record(name="agent", sha="a" * 64, inputs=None, reference=False):
@@ -68,11 +68,35 @@ def test_recorded_episodes_come_back_in_order(db):
     assert df["return"].tolist() == [0.0, 40.0, 20.0] and df["soups"].tolist() == [0, 2, 1]
 
 
-def test_runs_that_fail_midway_store_nothing(db):
+def test_runs_that_fail_midway_store_nothing(db, monkeypatch):
     sid = db.submission_id(_record())
-    with pytest.raises(sqlite3.IntegrityError):  # the second run repeats the first's key
-        db.record_runs(sid, [(_key(), _result()), (_key(), _result())])
+    insert = Store._insert_run
+    calls = []
+
+    def insert_then_fail(self, *args):
+        calls.append(1)
+        if len(calls) == 2:
+            raise RuntimeError("disk gone")
+        insert(self, *args)
+
+    monkeypatch.setattr(Store, "_insert_run", insert_then_fail)
+    with pytest.raises(RuntimeError):
+        db.record_runs(sid, [(_key(seat=0), _result()), (_key(seat=1), _result())])
     assert db.finished(sid) == set() and len(db.episodes()) == 0
+
+
+def test_same_key_twice_in_one_call_is_refused_before_writing(db):
+    sid = db.submission_id(_record())
+    with pytest.raises(ValueError, match="twice"):
+        db.record_runs(sid, [(_key(), _result()), (_key(), _result())])
+    assert db.finished(sid) == set()
+
+
+def test_run_stored_again_keeps_the_first_copy(db):
+    sid = db.submission_id(_record())
+    db.record_run(sid, _key(), _result(value=20.0))
+    assert db.record_runs(sid, [(_key(), _result(value=40.0))]) == 0
+    assert db.episodes([sid])["return"].tolist() == [20.0] * 3
 
 
 def test_result_of_wrong_length_is_refused_before_writing(db):
@@ -113,7 +137,7 @@ def test_store_from_a_newer_ahtbench_is_refused(tmp_path):
 def test_file_that_is_not_sqlite_is_refused(tmp_path):
     path = tmp_path / "junk.sqlite"
     path.write_bytes(b"this is not a database" * 100)
-    with pytest.raises(StoreError, match="not an SQLite database"):
+    with pytest.raises(StoreError, match="not an ahtbench results file"):
         Store(path)
 
 
@@ -140,7 +164,7 @@ def test_failing_migration_leaves_the_file_at_its_old_version(tmp_path, monkeypa
     new = store_module.SCHEMA_VERSION + 1
     monkeypatch.setattr(store_module, "SCHEMA_VERSION", new)
     monkeypatch.setitem(store_module.MIGRATIONS, new, "ALTER TABLE no_such_table ADD COLUMN x")
-    with pytest.raises(sqlite3.OperationalError):
+    with pytest.raises(StoreError, match="no such table"):
         Store(path)
     con = sqlite3.connect(path)
     assert con.execute("PRAGMA user_version").fetchone()[0] == new - 1
@@ -154,15 +178,25 @@ def test_version_1_file_upgrades_to_episodes_without_rowid_keeping_every_episode
     tmp_path, monkeypatch
 ):
     path = tmp_path / "v1.sqlite"
-    with monkeypatch.context() as m:
-        m.setattr(store_module, "SCHEMA_VERSION", 1)
-        with Store(path) as s:
-            sid = s.submission_id(_record())
-            s.record_run(sid, _key(), _result())
-            before = s.episodes().to_dict("records")
+    with Store(tmp_path / "current.sqlite") as s:
+        sid = s.submission_id(_record())
+        s.record_run(sid, _key(), _result())
+        before = s.episodes().to_dict("records")
+    _write_version_1_copy(tmp_path / "current.sqlite", path)
     with Store(path) as s:
-        assert s.db.execute("PRAGMA user_version").fetchone()[0] == 2
+        assert s.db.execute("PRAGMA user_version").fetchone()[0] == store_module.SCHEMA_VERSION
         assert s.episodes().to_dict("records") == before and before
         sql = s.db.execute("SELECT sql FROM sqlite_master WHERE name = 'episodes'").fetchone()[0]
         assert "WITHOUT ROWID" in sql
         assert s.integrity() == "ok"
+
+
+def _write_version_1_copy(source, path):
+    """`path`: a version 1 file holding `source`'s rows (as an ahtbench of that version wrote)."""
+    con = sqlite3.connect(path, isolation_level=None)
+    con.executescript(store_module.MIGRATIONS[1] + "; PRAGMA user_version = 1;")
+    con.execute("ATTACH ? AS src", (str(source),))
+    for table in ("submissions", "runs", "episodes"):
+        con.execute(f"INSERT INTO {table} SELECT * FROM src.{table}")
+    con.execute("DETACH src")
+    con.close()

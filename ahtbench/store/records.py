@@ -1,0 +1,66 @@
+"""The rows of a results file as Python values: who was evaluated, which run, what it returned."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from datetime import UTC, datetime
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SubmissionRecord:
+    """What identifies a submission's results: same fields, same row, so reruns resume."""
+
+    name: str
+    kind: str
+    path: str
+    sha256: str
+    inputs: dict[str, str]
+    ahtbench_version: str
+    partner_set_version: str
+    is_reference: bool = False
+
+    @property
+    def fingerprint(self) -> str:
+        blob = json.dumps([self.sha256, sorted(self.inputs.items())]).encode()
+        return hashlib.sha256(blob).hexdigest()
+
+
+@dataclass(frozen=True)
+class RunKey:
+    """One batch of episodes: the unit that is stored, skipped and resumed."""
+
+    partner_id: str
+    category: str
+    layout: str
+    seat: int
+    seed: int
+    episodes: int
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """The per-episode results of one run.
+
+    Attributes:
+        returns: (episodes,) float64 sparse team return.
+        shaped: (episodes,) float64 shaped return of the submission's seat.
+        partner_shaped: (episodes,) float64 shaped return of the partner's seat.
+        started: ISO 8601 UTC start time.
+        wall_s: seconds the run took.
+        submission_s: seconds spent inside the submission's calls.
+    """
+
+    returns: np.ndarray
+    shaped: np.ndarray
+    partner_shaped: np.ndarray
+    started: str
+    wall_s: float
+    submission_s: float
+
+
+def now() -> str:
+    return datetime.now(UTC).isoformat(timespec="milliseconds")

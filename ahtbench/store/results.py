@@ -1,0 +1,401 @@
+"""`Store`: an open results file, with every read and write the evaluator and leaderboard use."""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import sqlite3
+import time
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ahtbench.overcooked.engine import DELIVERY_REWARD
+from ahtbench.store import claims
+from ahtbench.store.claims import Claimant, PairClaim
+from ahtbench.store.connection import (
+    busy_timeout_s,
+    check_openable,
+    connect,
+    create_new,
+    is_busy,
+    retry_busy,
+    store_error,
+    translated,
+)
+from ahtbench.store.records import RunKey, RunResult, SubmissionRecord, now
+from ahtbench.store.schema import (
+    READABLE_FROM,
+    StoreError,
+    check_version,
+    migrate,
+    schema_version,
+)
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+
+def _guarded(method):
+    """Report SQLite failures inside `method` as one-line StoreErrors naming the file."""
+
+    @functools.wraps(method)
+    def wrapper(self: Store, *args, **kwargs):
+        with translated(self.path, self.holders):
+            return method(self, *args, **kwargs)
+
+    return wrapper
+
+
+class Store:
+    """An open results file; creates or migrates it on open. Use as a context manager.
+
+    Any number of processes may open one file at once: writes are short ``BEGIN IMMEDIATE``
+    transactions that wait for each other (up to $AHTBENCH_DB_TIMEOUT, default 60 s), and
+    readers see a consistent snapshot (`snapshot`) without blocking writers (WAL). Every failure
+    of SQLite inside the ``with`` block, including queries on `db` made by other modules,
+    surfaces as one `StoreError` naming the file.
+
+    Args:
+        path: the results file; created (with its directory) if it does not exist.
+        readonly: open an existing file for reading only: never created, never migrated from
+            a version that readers understand, and written to by nothing.
+    """
+
+    def __init__(self, path: str | Path, readonly: bool = False) -> None:
+        self.path = Path(path)
+        self.readonly = readonly
+        self.me = Claimant.current()
+        self.db: sqlite3.Connection | None = None
+        with translated(self.path):
+            if not self.path.exists():
+                if readonly:
+                    raise StoreError(f"results file {self.path} does not exist; pass another --db")
+                create_new(self.path, lambda db: migrate(db, self.path))
+            check_openable(self.path)
+            self.db = connect(self.path)
+            try:
+                self._identity = self._file_identity()
+                self._open()
+            except BaseException:
+                self.db.close()
+                raise
+
+    def _open(self) -> None:
+        deadline = time.monotonic() + busy_timeout_s()
+        if self.readonly:
+            version = schema_version(self.db)
+            check_version(version, self.path)
+            if version < READABLE_FROM:
+                retry_busy(lambda: migrate(self.db, self.path), deadline)
+            self.db.execute("PRAGMA query_only = ON")
+            return
+        retry_busy(lambda: self.db.execute("PRAGMA journal_mode = WAL").fetchone(), deadline)
+        self.db.execute("PRAGMA synchronous = FULL")
+        retry_busy(lambda: migrate(self.db, self.path), deadline)
+
+    def close(self) -> None:
+        if self.db is not None:
+            self.db.close()
+
+    def __enter__(self) -> Store:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        error = None
+        if exc is not None and not isinstance(exc, StoreError):
+            error = store_error(exc, self.path, self.holders() if is_busy(exc) else "")
+        self.close()
+        if error is not None:
+            raise error from None
+
+    # -- transactions --------------------------------------------------------------------------
+
+    def _file_identity(self) -> tuple[int, int]:
+        st = os.stat(self.path)
+        return st.st_dev, st.st_ino
+
+    def _check_same_file(self) -> None:
+        """Refuse to write into a file that was deleted or replaced since it was opened (SQLite
+        would go on writing to the unlinked file, and the runs would be lost unseen)."""
+        try:
+            same = self._file_identity() == self._identity
+        except FileNotFoundError:
+            same = False
+        if not same:
+            raise StoreError(
+                f"results file {self.path} was deleted or replaced (or its directory removed) "
+                "while ahtbench was using it; nothing more was written; rerun to store the "
+                "missing runs in the file now at that path, or pass another --db"
+            )
+
+    @contextmanager
+    def write(self) -> Iterator[sqlite3.Connection]:
+        """One write transaction: takes the write lock first (``BEGIN IMMEDIATE``), waiting for
+        other writers with a bounded backoff, and commits everything or nothing."""
+        if self.readonly:
+            raise StoreError(f"results file {self.path} was opened read-only")
+        deadline = time.monotonic() + busy_timeout_s()
+        retry_busy(lambda: self.db.execute("BEGIN IMMEDIATE"), deadline)
+        try:
+            self._check_same_file()
+            yield self.db
+            retry_busy(lambda: self.db.execute("COMMIT"), deadline)
+        except BaseException:
+            if self.db.in_transaction:
+                self.db.execute("ROLLBACK")
+            raise
+
+    @contextmanager
+    def snapshot(self) -> Iterator[Store]:
+        """Reads inside the block all see the file as it was at their first read (WAL readers
+        block no writer, and no writer changes what they see)."""
+        with translated(self.path, self.holders):
+            self.db.execute("BEGIN DEFERRED")
+            try:
+                yield self
+            finally:
+                if self.db.in_transaction:
+                    self.db.execute("COMMIT")
+
+    def holders(self) -> str:
+        """What other ahtbench processes are known to be doing with this file ("" if none)."""
+        try:
+            live = claims.live_claims(self.db, self.me)
+        except sqlite3.Error:
+            return ""
+        return "ahtbench processes on it: " + "; ".join(live) if live else ""
+
+    # -- submissions and runs ------------------------------------------------------------------
+
+    @_guarded
+    def submission_id(self, record: SubmissionRecord) -> int:
+        """The id of the row for `record`, created if new."""
+        key = (record.name, record.fingerprint, record.ahtbench_version, record.partner_set_version)
+        query = (
+            "SELECT id FROM submissions WHERE name = ? AND fingerprint = ? "
+            "AND ahtbench_version = ? AND partner_set_version = ?"
+        )
+        row = self.db.execute(query, key).fetchone()
+        if row:  # the common case (a rerun, a reference) takes no write lock
+            return row[0]
+        with self.write() as db:
+            row = db.execute(query, key).fetchone()
+            if row:
+                return row[0]
+            cur = db.execute(
+                "INSERT INTO submissions (name, kind, path, sha256, fingerprint, inputs, "
+                "is_reference, ahtbench_version, partner_set_version, created) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (
+                    record.name,
+                    record.kind,
+                    record.path,
+                    record.sha256,
+                    record.fingerprint,
+                    json.dumps(record.inputs, sort_keys=True),
+                    int(record.is_reference),
+                    record.ahtbench_version,
+                    record.partner_set_version,
+                    now(),
+                ),
+            )
+            return cur.lastrowid
+
+    @_guarded
+    def finished(self, submission_id: int) -> set[RunKey]:
+        """The runs of a submission that are done (a rerun skips them)."""
+        rows = self.db.execute(
+            "SELECT partner_id, category, layout, seat, seed, episodes FROM runs "
+            "WHERE submission_id = ? AND status = 'done'",
+            (submission_id,),
+        )
+        return {RunKey(*row) for row in rows}
+
+    @_guarded
+    def record_runs(self, submission_id: int, runs: list[tuple[RunKey, RunResult]]) -> int:
+        """Store finished runs and their episodes in one transaction (replacing failed tries).
+
+        A run already stored as done is kept and the new one skipped: runs are deterministic,
+        so two processes evaluating the same submission store the same numbers, and the first
+        one wins. Storing ends every claim on the runs' pairs and renews this process's other
+        claims. Returns the number of runs written.
+        """
+        keys = [key for key, _ in runs]
+        if len(set(keys)) != len(keys):
+            raise ValueError("the same run key appears twice in one record_runs call")
+        for key, result in runs:
+            for name in ("returns", "shaped", "partner_shaped"):
+                if np.shape(getattr(result, name)) != (key.episodes,):
+                    raise ValueError(f"{name} must have shape ({key.episodes},)")
+        with self.write() as db:
+            done = self.finished(submission_id)
+            written = 0
+            for key, result in runs:
+                if key not in done:
+                    self._insert_run(submission_id, key, result)
+                    written += 1
+            pairs = {
+                PairClaim(submission_id, k.partner_id, k.layout, k.seed, k.episodes) for k in keys
+            }
+            claims.finish(db, sorted(pairs, key=PairClaim.values))
+            claims.renew(db, self.me)
+        return written
+
+    def record_run(self, submission_id: int, key: RunKey, result: RunResult) -> None:
+        """Store one finished run and its episodes in one transaction."""
+        self.record_runs(submission_id, [(key, result)])
+
+    def _insert_run(self, submission_id: int, key: RunKey, result: RunResult) -> None:
+        n = key.episodes
+        returns = np.asarray(result.returns, np.float64)
+        soups = np.rint(returns / DELIVERY_REWARD).astype(np.int64)
+        self._delete_failed(submission_id, key)
+        cur = self.db.execute(
+            "INSERT INTO runs (submission_id, partner_id, category, layout, seat, seed, "
+            "episodes, status, started, finished, wall_s, submission_s) "
+            "VALUES (?, ?, ?, ?, ?, ?, ?, 'done', ?, ?, ?, ?)",
+            (
+                submission_id,
+                key.partner_id,
+                key.category,
+                key.layout,
+                key.seat,
+                key.seed,
+                n,
+                result.started,
+                now(),
+                float(result.wall_s),
+                float(result.submission_s),
+            ),
+        )
+        run_id = cur.lastrowid
+        self.db.executemany(
+            "INSERT INTO episodes (run_id, episode, return, soups, shaped, partner_shaped) "
+            "VALUES (?, ?, ?, ?, ?, ?)",
+            zip(
+                [run_id] * n,
+                range(n),
+                map(float, returns),
+                map(int, soups),
+                map(float, result.shaped),
+                map(float, result.partner_shaped),
+                strict=True,
+            ),
+        )
+
+    @_guarded
+    def record_failure(
+        self, submission_id: int, key: RunKey, error: str, started: str, wall_s: float
+    ) -> None:
+        """Note that a run failed (a rerun tries it again); never touches finished runs."""
+        with self.write() as db:
+            self._delete_failed(submission_id, key)
+            db.execute(
+                "INSERT OR IGNORE INTO runs (submission_id, partner_id, category, layout, seat, "
+                "seed, episodes, status, error, started, finished, wall_s, submission_s) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?, 'failed', ?, ?, ?, ?, 0)",
+                (
+                    submission_id,
+                    key.partner_id,
+                    key.category,
+                    key.layout,
+                    key.seat,
+                    key.seed,
+                    key.episodes,
+                    error,
+                    started,
+                    now(),
+                    float(wall_s),
+                ),
+            )
+
+    def _delete_failed(self, submission_id: int, key: RunKey) -> None:
+        self.db.execute(
+            "DELETE FROM runs WHERE submission_id = ? AND partner_id = ? AND layout = ? "
+            "AND seat = ? AND seed = ? AND episodes = ? AND status = 'failed'",
+            (submission_id, key.partner_id, key.layout, key.seat, key.seed, key.episodes),
+        )
+
+    # -- claims on shared work (see ahtbench/store/claims.py) ---------------------------------
+
+    @_guarded
+    def claim_pair(self, key: PairClaim, activity: str, lease_s: float = claims.LEASE_S) -> str:
+        """Claim a pair to compute it: claims.MINE, or DONE (stored) or TAKEN (another live
+        process computes it)."""
+        if claims.pair_done(self.db, key):
+            return claims.DONE
+        with self.write() as db:
+            return claims.claim(db, key, self.me, activity, lease_s)
+
+    @_guarded
+    def pair_state(self, key: PairClaim) -> str:
+        """claims.DONE, MINE, TAKEN or FREE (unclaimed, or its claimant died); reads only."""
+        with self.snapshot():
+            return claims.state(self.db, key, self.me)
+
+    @_guarded
+    def release_pairs(self, keys: list[PairClaim]) -> None:
+        """Give up this process's claims on `keys`."""
+        if keys:
+            with self.write() as db:
+                claims.release(db, keys, self.me)
+
+    # -- reading -------------------------------------------------------------------------------
+
+    @_guarded
+    def submissions(self) -> pd.DataFrame:
+        """One row per submission."""
+        import pandas as pd
+
+        return pd.read_sql_query("SELECT * FROM submissions ORDER BY id", self.db)
+
+    @_guarded
+    def episodes(self, submission_ids: Iterable[int] | None = None) -> pd.DataFrame:
+        """Tidy results: one row per episode of every finished run.
+
+        Args:
+            submission_ids: only these submissions (default all).
+
+        Returns:
+            DataFrame with columns submission_id, name, is_reference, partner_id, category,
+            layout, seat, seed, episodes, episode, return, soups, shaped, partner_shaped; sorted
+            by submission, partner, layout, seat, seed, episode.
+        """
+        import pandas as pd
+
+        query = (
+            "SELECT s.id AS submission_id, s.name, s.is_reference, r.partner_id, r.category, "
+            "r.layout, r.seat, r.seed, r.episodes, e.episode, e.return, e.soups, e.shaped, "
+            "e.partner_shaped FROM episodes e JOIN runs r ON e.run_id = r.id "
+            "JOIN submissions s ON r.submission_id = s.id WHERE r.status = 'done'"
+        )
+        params: list = []
+        if submission_ids is not None:
+            ids = list(submission_ids)
+            query += f" AND s.id IN ({','.join('?' * len(ids))})"
+            params += ids
+        query += " ORDER BY s.id, r.partner_id, r.layout, r.seat, r.seed, r.episodes, e.episode"
+        return pd.read_sql_query(query, self.db, params=params)
+
+    @_guarded
+    def runs(self, submission_id: int | None = None) -> pd.DataFrame:
+        """One row per run (finished or failed)."""
+        import pandas as pd
+
+        query = "SELECT * FROM runs"
+        params: tuple = ()
+        if submission_id is not None:
+            query += " WHERE submission_id = ?"
+            params = (submission_id,)
+        return pd.read_sql_query(query + " ORDER BY id", self.db, params=params)
+
+    @_guarded
+    def integrity(self) -> str:
+        """SQLite's integrity_check: "ok" for a healthy file, else its problems, one a line."""
+        rows = self.db.execute("PRAGMA integrity_check").fetchall()
+        return "\n".join(row[0] for row in rows)
