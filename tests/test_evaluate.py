@@ -25,7 +25,9 @@ from ahtbench.evaluate import (
     Reference,
     evaluate,
     game_seed,
+    game_slots,
     partner_seed,
+    play_layout,
     play_pair,
 )
 from ahtbench.overcooked.layouts import get_layout
@@ -118,6 +120,77 @@ class Recorder:
         return np.full(len(obs), 4)
 
 
+class ObsHashAgent:
+    """Deterministic and different in every game: the action is a hash of the observation."""
+
+    def reset(self, n_games, seed):
+        pass
+
+    def act(self, obs):
+        flat = obs.reshape(len(obs), -1).astype(np.int64)
+        return (flat * np.arange(1, flat.shape[1] + 1)).sum(axis=1) % 6
+
+
+OBS_HASH_AGENT_FILE = (
+    "import numpy as np\n"
+    "class ObsHashAgent:\n"
+    "    def reset(self, n_games, seed):\n"
+    "        pass\n"
+    "    def act(self, obs):\n"
+    "        flat = obs.reshape(len(obs), -1).astype(np.int64)\n"
+    "        return (flat * np.arange(1, flat.shape[1] + 1)).sum(axis=1) % 6\n"
+    "def make_agent(layout):\n"
+    "    return ObsHashAgent()\n"
+)
+
+# Stochastic partners of every kind that draw their own random numbers (each on its own games).
+BATCH_PARTNERS = (
+    "chef/cramped_room-v1",
+    "chef-noisy-0.3/cramped_room-v1",
+    "chef-slowed-0.5/cramped_room-v1",
+    "chef-put-onion-everywhere/cramped_room-v1",
+    "random/cramped_room-v1",
+    "sp-s1000/cramped_room-v1",
+)
+
+
+def test_layout_batch_gives_every_pair_the_games_of_play_pair():
+    from ahtbench import partners as registry
+
+    seed, n = game_seed(0, "cramped_room"), 4
+    seeds = [partner_seed(seed, p) for p in BATCH_PARTNERS]
+    batch = play_layout(
+        ObsHashAgent(),
+        [registry.build(p) for p in BATCH_PARTNERS],
+        "cramped_room",
+        n,
+        seed,
+        seeds,
+    )
+    for partner_id, p_seed, got in zip(BATCH_PARTNERS, seeds, batch.pairs, strict=True):
+        alone = play_pair(
+            ObsHashAgent(), registry.build(partner_id), "cramped_room", n, seed, p_seed
+        )
+        for name in ("returns", "shaped", "partner_shaped"):
+            assert np.array_equal(getattr(got, name), getattr(alone, name)), (partner_id, name)
+    assert sum(o.returns.sum() for o in batch.pairs) > 0  # the games are not all empty
+
+
+def test_layout_batch_gives_every_game_one_slot():
+    slots = game_slots(7, n_partners=5, n_games=3)
+    assert sorted(slots.reshape(-1).tolist()) == list(range(30))
+
+
+def test_layout_batch_puts_the_submission_in_seat_0_then_seat_1():
+    slots = game_slots(7, n_partners=5, n_games=3)
+    assert (slots[:, 0] < 15).all() and (slots[:, 1] >= 15).all()
+
+
+def test_layout_batch_mixes_the_partners_games():
+    slots = game_slots(7, n_partners=5, n_games=3)
+    assert not all(np.array_equal(slots[k, 0], np.arange(3) + 3 * k) for k in range(5))
+
+
 def test_submission_is_given_the_same_seed_and_first_observations_with_every_partner():
     from tests.fixtures.fake_partners import CirclingAgent
 
@@ -194,12 +267,18 @@ def test_another_seed_records_other_run_seeds(basic, partners):
     assert not set(_episodes(other.db)["seed"]) & set(_episodes(basic["config"].db)["seed"])
 
 
-def test_a_pair_does_not_depend_on_which_other_pairs_are_evaluated(basic, partners):
-    alone = replace(basic["config"], db=str(basic["base"] / "alone.sqlite"), json=None)
-    _run(replace(alone, partners="random*"), partners)
-    together = _episodes(basic["config"].db)
+def test_a_deterministic_pair_does_not_depend_on_which_other_pairs_are_evaluated(basic, partners):
+    # A submission whose action in a game depends only on that game: a pair's numbers are the
+    # same in any batch (a stochastic one drawing from one stream over its batch is not).
+    agent = basic["base"] / "obs_hash_agent.py"
+    agent.write_text(OBS_HASH_AGENT_FILE)
+    config = replace(basic["config"], path=str(agent), json=None)
+    alone = replace(config, db=str(basic["base"] / "alone.sqlite"), partners="random*")
+    _run(config, partners)
+    _run(alone, partners)
+    together = _episodes(config.db, "obs_hash_agent")
     together = together[together["partner_id"] == "random/cramped_room-v1"].reset_index(drop=True)
-    assert _episodes(alone.db).equals(together)
+    assert _episodes(alone.db, "obs_hash_agent").equals(together)
 
 
 def test_reference_runs_once_per_results_file(basic, partners, tmp_path):

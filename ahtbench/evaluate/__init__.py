@@ -1,16 +1,17 @@
 """Cross-play of one submission with every held-out partner: plan, play, store, summarize.
 
-The unit of work is a *pair*: one partner on one layout, played as one batch of 2N games with
-fixed seeds: games [0, N) put the submission in seat 0, games [N, 2N) in seat 1. The game seed
-depends only on the evaluation seed and the layout (`game_seed`), so every partner is met from
-the same initial states and the submission cannot tell partners apart by what it is given. The
-submission and the partner are each reset once per pair and answer one `act` call per step for
-the whole batch (the observation is always from the agent's own seat, so a batch may mix
-seats). A pair's
-numbers depend only on (submission, partner, layout, N, seed), never on which other pairs are
-evaluated, in which order, or by how many workers. Each seat of a pair is one run in the store;
-both runs commit in one transaction when the pair finishes, so an interrupted evaluation resumes
-where it stopped with the same final numbers.
+A *pair* is one partner on one layout: 2N games with fixed seeds, N with the submission in
+seat 0 and N in seat 1. The game seed depends only on the evaluation seed and the layout
+(`game_seed`), so every partner is met from the same initial states. The unit of work is a
+*layout batch* (`play_layout`): all pairs of a layout at once, the submission reset once and
+answering one `act` call per step for every partner's games (mixed, with no partner identity;
+the observation is always from its own seat, so a batch mixes seats), each partner acting on its
+own 2N games. Each seat of a pair is one run in the store; all runs of a layout commit in one
+transaction when its batch finishes, so a killed evaluation loses at most the layouts in flight
+and resumes with the same final numbers. A pair's games are those that playing the pair alone
+(`play_pair`) gives whenever the submission's action in a game depends only on that game; a
+submission drawing from one random stream over its whole batch gets other draws, so its numbers
+depend on which pairs of the layout were played together (reruns of one command match).
 
 Scores are normalized by reference returns (see `ahtbench.stats.normalized_scores`): the best
 mean return a reference entry reached with the partner. The scripted chef is the built-in
@@ -28,6 +29,7 @@ from ahtbench.evaluate.config import (
     STATS_SEED,
     EvalConfig,
 )
+from ahtbench.evaluate.layout_batch import LayoutOutcome, TimeSplit, game_slots, play_layout
 from ahtbench.evaluate.pairs import Pair, PairOutcome, game_seed, partner_seed, play_pair
 from ahtbench.evaluate.partner_set import PartnerSet
 from ahtbench.evaluate.references import REFERENCES, Reference, _reference_returns
@@ -46,15 +48,19 @@ __all__ = [
     "STATS_SEED",
     "EvalConfig",
     "Evaluation",
+    "LayoutOutcome",
     "Pair",
     "PairOutcome",
     "PartnerSet",
     "Progress",
     "Reference",
     "Task",
+    "TimeSplit",
     "evaluate",
     "game_seed",
+    "game_slots",
     "partner_seed",
+    "play_layout",
     "play_pair",
     "play_tasks",
     "resolve_layouts",

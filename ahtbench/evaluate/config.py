@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 from ahtbench.sandbox import Limits
@@ -17,6 +18,19 @@ DEFAULT_PARTNERS_MODULE = "ahtbench.partners"
 HELD_OUT = "held-out"
 BOOTSTRAP_REPS = 2000
 STATS_SEED = 0
+
+
+def available_cores() -> int:
+    """CPU cores this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # macOS, Windows
+        return os.cpu_count() or 1
+
+
+def default_workers(n_tasks: int) -> int:
+    """Worker processes for `n_tasks` layout batches: one per core, but no more than the work."""
+    return max(1, min(available_cores(), n_tasks))
 
 
 @dataclass(frozen=True)
@@ -58,11 +72,12 @@ class EvalConfig:
             "help": "name to store the results under (default: the file name without extension)",
         },
     )
-    workers: int = field(
-        default=1,
+    workers: int | None = field(
+        default=None,
         metadata={
             "metavar": "N",
-            "help": "processes playing pairs in parallel (each with its own submission process)",
+            "help": "processes playing layouts in parallel, each with its own submission process "
+            "(default: the machine's cores, at most one per layout to play)",
         },
     )
     db: str = field(default=DEFAULT_DB, metadata={"metavar": "PATH", "help": "SQLite results file"})

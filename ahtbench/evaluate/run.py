@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from ahtbench import __version__
 from ahtbench.errors import UserError
-from ahtbench.evaluate.config import DEFAULT_EPISODES, DEFAULT_SEED, EvalConfig
+from ahtbench.evaluate.config import DEFAULT_EPISODES, DEFAULT_SEED, EvalConfig, default_workers
+from ahtbench.evaluate.layout_batch import TimeSplit
 from ahtbench.evaluate.pairs import Pair, game_seed
 from ahtbench.evaluate.partner_set import PartnerSet
 from ahtbench.evaluate.references import (
@@ -17,8 +19,6 @@ from ahtbench.evaluate.references import (
     Reference,
     _reference_record,
     _reference_returns,
-    floor_returns,
-    with_floor,
 )
 from ahtbench.evaluate.summary import summarize
 from ahtbench.evaluate.workers import Task, _Players, play_tasks
@@ -72,6 +72,8 @@ class Evaluation:
     pairs: list[Pair]
     skipped: int
     summary: dict
+    workers: int = 1
+    split: TimeSplit = field(default_factory=TimeSplit)
 
 
 def evaluate(
@@ -95,7 +97,7 @@ def evaluate(
     """
     if config.episodes < 1:
         raise UserError(f"--episodes must be at least 1, got {config.episodes}")
-    if config.workers < 1:
+    if config.workers is not None and config.workers < 1:
         raise UserError(f"--workers must be at least 1, got {config.workers}")
     submission = inspect_submission(config.path)
     layouts = resolve_layouts(config.layouts, submission)
@@ -133,12 +135,18 @@ def evaluate(
             sub_id = store.submission_id(record)
             done = store.finished(sub_id)
             todo = [p for p in pairs if not set(p.runs()) <= done]
-            tasks = [Task(p, submission, partner_set.module_name, config.limits) for p in todo]
+            tasks = [
+                Task(batch, submission, partner_set.module_name, config.limits)
+                for batch in by_layout(todo)
+            ]
             tasks += _reference_tasks(store, partner_set, specs, references)
-            if config.workers > 1:
+            workers = config.workers or default_workers(len(tasks))
+            if workers > 1:
                 players.close()
-            progress.start(2 * len(tasks))
-            _run_tasks(store, tasks, config, players, partner_set, sub_id, progress)
+            progress.start(sum(t.runs for t in tasks))
+            split = _run_tasks(
+                store, tasks, config, workers, players, partner_set, sub_id, progress
+            )
             summary = summarize(store, sub_id, pairs, partner_set.version, references)
             summary["seed"] = config.seed
     finally:
@@ -153,6 +161,8 @@ def evaluate(
         pairs,
         len(pairs) - len(todo),
         summary,
+        workers,
+        split,
     )
     if config.json:
         Path(config.json).parent.mkdir(parents=True, exist_ok=True)
@@ -164,14 +174,21 @@ def _run_tasks(
     store: Store,
     tasks: list[Task],
     config: EvalConfig,
+    workers: int,
     players: _Players,
     partner_set: PartnerSet,
     sub_id: int,
     progress: Progress,
-) -> None:
+) -> TimeSplit:
+    """Play the tasks, committing each layout's runs in one transaction as its batch finishes.
+
+    Returns:
+        Where the time went, summed over the tasks.
+    """
     ids: dict[str, int] = {}
     total_agent_s = 0.0
-    for task, outcome in play_tasks(tasks, config.workers, players):
+    split = TimeSplit()
+    for task, outcome in play_tasks(tasks, workers, players):
         if isinstance(task.agent, Reference):
             if task.agent.name not in ids:
                 ids[task.agent.name] = store.submission_id(
@@ -181,41 +198,61 @@ def _run_tasks(
         else:
             target = sub_id
         if isinstance(outcome, SubmissionError):
-            for key in task.pair.runs():
-                store.record_failure(target, key, str(outcome), now(), 0.0)
+            for pair in task.pairs:
+                for key in pair.runs():
+                    store.record_failure(target, key, str(outcome), now(), 0.0)
             n_done = len(store.finished(sub_id))
             raise SubmissionError(
                 f"{outcome}; {n_done} finished runs are kept in {config.db}, rerun to resume"
             )
-        store.record_runs(target, list(zip(task.pair.runs(), outcome.run_results(), strict=True)))
-        total_agent_s += outcome.agent_s
-        progress.advance(2, 2 * task.pair.episodes)
+        t = time.perf_counter()
+        store.record_runs(
+            target,
+            [
+                run
+                for pair, result in zip(task.pairs, outcome.pairs, strict=True)
+                for run in zip(pair.runs(), result.run_results(), strict=True)
+            ],
+        )
+        outcome.split.store += time.perf_counter() - t
+        split.add(outcome.split)
+        total_agent_s += sum(p.agent_s for p in outcome.pairs)
+        progress.advance(task.runs, task.episodes)
         if total_agent_s > config.limits.total_s:
             raise SubmissionError(
                 f"submission {Path(config.path).name}: used up its total time budget of "
                 f"{config.limits.total_s:g} s (all workers together)"
             )
+    return split
 
 
 def _reference_tasks(
     store: Store, partner_set: PartnerSet, specs: list, references: Sequence[Reference]
 ) -> list[Task]:
-    """Reference tasks: the floor for every (partner, layout) without a floor result yet, the
-    other references for every (partner, layout) without a (non-floor) reference result yet."""
-    have_ref = _reference_returns(store, partner_set.version, references)
-    have_floor = floor_returns(store, partner_set.version, references)
+    """Reference tasks (one per reference and layout) for every (partner, layout) that has no
+    reference result yet."""
+    have = _reference_returns(store, partner_set.version, references)
     tasks = []
-    for reference in with_floor(references):
-        have = have_floor if reference.floor else have_ref
-        for s in specs:
-            if (s.id, s.layout) in have:
-                continue
-            pair = Pair(
+    for reference in references:
+        missing = [
+            Pair(
                 s.id,
                 str(s.category),
                 s.layout,
                 DEFAULT_EPISODES,
                 game_seed(DEFAULT_SEED, s.layout),
             )
-            tasks.append(Task(pair, reference, partner_set.module_name, Limits()))
+            for s in specs
+            if (s.id, s.layout) not in have
+        ]
+        for batch in by_layout(missing):  # one task per reference and layout
+            tasks.append(Task(batch, reference, partner_set.module_name, Limits()))
     return tasks
+
+
+def by_layout(pairs: Sequence[Pair]) -> list[tuple[Pair, ...]]:
+    """The pairs grouped into one batch per layout, in their order of first appearance."""
+    groups: dict[str, list[Pair]] = {}
+    for pair in pairs:
+        groups.setdefault(pair.layout, []).append(pair)
+    return [tuple(g) for g in groups.values()]

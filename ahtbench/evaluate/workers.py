@@ -1,12 +1,16 @@
-"""Playing many pairs, in this process or a pool of worker processes."""
+"""Playing many layout batches, in this process or a pool of worker processes."""
 
 from __future__ import annotations
 
 import sys
-from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
 
-from ahtbench.evaluate.pairs import Pair, PairOutcome, partner_seed, play_pair
+from ahtbench.backends import LOCAL, BackendChoice, open_backend
+from ahtbench.backends.files import FileBundle
+from ahtbench.evaluate.layout_batch import LayoutOutcome, play_layout
+from ahtbench.evaluate.pairs import Pair, partner_seed
 from ahtbench.evaluate.partner_set import PartnerSet
 from ahtbench.evaluate.references import Reference
 from ahtbench.sandbox import Limits, Sandbox
@@ -15,13 +19,37 @@ from ahtbench.submission import Submission, SubmissionError
 
 @dataclass(frozen=True)
 class Task:
-    """A pair to play and who plays it: a sandboxed submission or a reference (by name, played
-    in-process)."""
+    """The unit of work: the pairs of one layout, played as one batch (`play_layout`), and who
+    plays them: a sandboxed submission or a reference (by name, played in-process).
 
-    pair: Pair
+    Attributes:
+        pairs: the layout's pairs, all with the same layout, episodes and seed.
+    """
+
+    pairs: tuple[Pair, ...]
     agent: Submission | Reference
     partners_module: str
     limits: Limits
+
+    def __post_init__(self) -> None:
+        first = self.pairs[0]
+        if any(
+            (p.layout, p.episodes, p.seed) != (first.layout, first.episodes, first.seed)
+            for p in self.pairs
+        ):
+            raise ValueError("a task's pairs must share their layout, episodes and seed")
+
+    @property
+    def layout(self) -> str:
+        return self.pairs[0].layout
+
+    @property
+    def runs(self) -> int:
+        return 2 * len(self.pairs)
+
+    @property
+    def episodes(self) -> int:
+        return 2 * sum(p.episodes for p in self.pairs)
 
 
 class _Players:
@@ -46,17 +74,17 @@ class _Players:
         _single_threaded_torch()
         return partner
 
-    def play(self, task: Task) -> PairOutcome:
-        pair = task.pair
-        agent = self.agent(task.agent, pair.layout, task.limits)
-        partner = self.partner(task.partners_module, pair.partner_id)
-        return play_pair(
+    def play(self, task: Task) -> LayoutOutcome:
+        agent = self.agent(task.agent, task.layout, task.limits)
+        partners = [self.partner(task.partners_module, p.partner_id) for p in task.pairs]
+        first = task.pairs[0]
+        return play_layout(
             agent,
-            partner,
-            pair.layout,
-            pair.episodes,
-            pair.seed,
-            partner_seed(pair.seed, pair.partner_id),
+            partners,
+            task.layout,
+            first.episodes,
+            first.seed,
+            [partner_seed(p.seed, p.partner_id) for p in task.pairs],
         )
 
     def close(self) -> None:
@@ -84,16 +112,43 @@ def _worker_init() -> None:
     util.Finalize(None, _WORKER_PLAYERS.close, exitpriority=10)
 
 
-def _worker_play(task: Task) -> PairOutcome:
+def _worker_play(task: Task, files: FileBundle | None = None) -> LayoutOutcome:
+    """Play one task in a worker; with `files`, the submission is played from their copy on
+    this machine (a worker of a cluster need not see the driver's disk)."""
+    if files is not None and isinstance(task.agent, Submission):
+        copy = files.materialize()
+        local = files.local_path(task.agent.path, copy)
+        task = replace(task, agent=replace(task.agent, path=local))
     return _WORKER_PLAYERS.play(task)
 
 
+def submission_files(submission: Submission, inputs: Iterable[str] = ()) -> list[str]:
+    """The files a worker needs to play `submission`: the file itself (with a checkpoint's
+    manifest) and the files it opened while loading (`Sandbox.inputs`)."""
+    paths = [str(submission.path), *inputs]
+    if submission.kind == "checkpoint":
+        paths.append(str(Path(submission.path).with_suffix(".json")))
+    return paths
+
+
 def play_tasks(
-    tasks: Sequence[Task], workers: int = 1, players: _Players | None = None
-) -> Iterator[tuple[Task, PairOutcome | SubmissionError]]:
+    tasks: Sequence[Task],
+    workers: int = 1,
+    players: _Players | None = None,
+    backend: BackendChoice = LOCAL,
+    files: Sequence[str] = (),
+) -> Iterator[tuple[Task, LayoutOutcome | SubmissionError]]:
     """Play tasks, yielding (task, outcome) as each finishes; a SubmissionError is yielded in
-    place of an outcome, after which no new task starts (those already running still finish)."""
-    if workers <= 1:
+    place of an outcome, after which no new task starts (those already running still finish).
+
+    Args:
+        workers: local processes (1: this process, with `players`), or the CPUs of a Ray
+            instance started for this call.
+        backend: where tasks run (`ahtbench.backends`); each task is one unit of work.
+        files: what a remote worker needs to play the submission (`submission_files`), shipped
+            through the backend's object store.
+    """
+    if workers <= 1 and backend.is_local:
         own = players is None
         players = players or _Players()
         try:
@@ -109,18 +164,17 @@ def play_tasks(
         return
     if not tasks:
         return
-    import multiprocessing
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures import FIRST_COMPLETED, wait
 
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init) as pool:
+    with open_backend(backend, workers, _worker_init) as pool:
+        shipped = pool.share(FileBundle.of(files)) if pool.remote else None
         queue = list(reversed(tasks))
         running = {}
         failed = False
         while queue or running:
-            while queue and not failed and len(running) < 2 * workers:
+            while queue and not failed and len(running) < 2 * pool.slots:
                 task = queue.pop()
-                running[pool.submit(_worker_play, task)] = task
+                running[pool.submit(_worker_play, task, shipped)] = task
             if not running:
                 break
             done, _ = wait(running, return_when=FIRST_COMPLETED)
