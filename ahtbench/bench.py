@@ -1,9 +1,11 @@
-"""Throughput measurements: our engine, and JaxMARL's on the same machine for comparison."""
+"""Throughput measurements: our engine (and JaxMARL's on the same machine for comparison), and
+a full evaluation of the bundled MLP policy."""
 
 from __future__ import annotations
 
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 
@@ -118,3 +120,63 @@ def _version(package: str) -> str:
     from importlib.metadata import version
 
     return version(package)
+
+
+BUNDLED_MLP = Path(__file__).resolve().parents[1] / "agents" / "examples" / "torch_policy_agent.py"
+
+
+def bench_evaluate(
+    db: Path,
+    episodes: int | None = None,
+    workers: int | None = None,
+    path: Path = BUNDLED_MLP,
+    registry: str | None = None,
+    references=None,
+) -> dict:
+    """Evaluate the bundled MLP policy on all five layouts, twice, into the results file `db`.
+
+    The first evaluation is a fresh user's: `db` should not exist yet, so the reference runs are
+    read from the bundled results file (or computed where it lacks them). The second, under
+    another name so that none of its runs is stored yet, is the everyday case: a full
+    evaluation with the references stored.
+
+    Returns:
+        Figures of both evaluations: wall seconds, env steps (one joint transition of one game)
+        per second, and where the evaluator's time went (seconds summed over worker processes).
+    """
+    from ahtbench.evaluate import EvalConfig, evaluate
+    from ahtbench.evaluate.config import DEFAULT_EPISODES
+
+    options = {"registry": registry} if registry else {}
+    kwargs = {"references": references} if references is not None else {}
+
+    figures = {}
+    for label in ("first", "stored"):
+        config = EvalConfig(
+            path=str(path),
+            episodes=episodes or DEFAULT_EPISODES,
+            workers=workers,
+            db=str(db),
+            name=f"bench-{label}",
+            **options,
+        )
+        start = time.perf_counter()
+        ev = evaluate(config, **kwargs)
+        wall = time.perf_counter() - start
+        env_steps = 2 * len(ev.pairs) * config.episodes * engine.HORIZON
+        split = vars(ev.split)
+        figures[label] = {
+            "wall_s": wall,
+            "env_steps": env_steps,
+            "env_steps_per_s": env_steps / wall,
+            "pairs": len(ev.pairs),
+            "workers": ev.workers,
+            "split_s": dict(split),
+            # the rest: starting workers and the submission's processes, loading, summarizing
+            "other_s": max(ev.workers * wall - sum(split.values()), 0.0),
+        }
+    figures["episodes"] = episodes or DEFAULT_EPISODES
+    figures["layouts"] = list(ev.layouts)
+    figures["submission"] = str(path)
+    figures["engine"] = engine.implementation()
+    return figures

@@ -68,3 +68,30 @@ def test_bench_train_refuses_impossible_batch_shapes(bad, capsys):
 
     assert main(["bench", "train", "--steps", "64", *bad]) == 2
     assert "error:" in capsys.readouterr().err
+
+
+def test_bench_evaluate_reports_both_evaluations_and_the_time_split(tmp_path):
+    from ahtbench.bench import bench_evaluate
+    from ahtbench.evaluate import Reference
+
+    refs = (Reference("reference:circling", "tests.fixtures.fake_partners:CirclingAgent"),)
+    figures = bench_evaluate(
+        tmp_path / "r.sqlite",
+        episodes=2,
+        workers=1,
+        registry="tests.fixtures.fake_partners",
+        references=refs,
+    )
+    stored = figures["stored"]
+    # the fake registry: three held-out partners on each of two layouts
+    assert stored["pairs"] == 6 and stored["env_steps"] == 6 * 2 * 2 * 400
+    assert set(stored["split_s"]) == {"submission", "partners", "engine", "store"}
+    assert all(v >= 0 for v in stored["split_s"].values()) and stored["split_s"]["engine"] > 0
+    assert figures["first"]["wall_s"] > 0 and stored["env_steps_per_s"] > 0
+
+
+def test_bench_evaluate_refuses_zero_episodes(capsys):
+    from ahtbench.cli import main
+
+    assert main(["bench", "evaluate", "--episodes", "0"]) == 2
+    assert "must be positive" in capsys.readouterr().err

@@ -1,4 +1,4 @@
-"""`ahtbench bench`: throughput measurements (`bench env`; later issues add more)."""
+"""`ahtbench bench`: throughput measurements (`bench env`, `bench train`, `bench evaluate`)."""
 
 from __future__ import annotations
 
@@ -68,6 +68,27 @@ def register(subparsers) -> None:
         tr.add_argument(f"--{name}", type=int, help=f"{what} (default: the trainer's)")
     tr.add_argument("--json", type=Path, metavar="PATH", help="write the figures as JSON")
     tr.set_defaults(run=run_train)
+
+    ev = kinds.add_parser(
+        "evaluate",
+        help="wall time of a full evaluation of the bundled MLP policy, and where it goes",
+        description="Evaluate the bundled MLP policy (agents/examples/torch_policy_agent.py) on "
+        "all five layouts with every held-out partner, in a new temporary results file, twice: "
+        "first as a fresh user does (the reference runs come from the bundled "
+        "leaderboard/results.sqlite, or are computed where it lacks them), then under another "
+        "name with the references stored. Reports wall time, env steps/s (one joint transition "
+        "of one game) and the split: submission calls, partners, engine and observations, store.",
+    )
+    ev.add_argument(
+        "--episodes",
+        type=int,
+        help="episodes per partner, layout and seat (default: the evaluation's, 100)",
+    )
+    ev.add_argument(
+        "--workers", type=int, help="worker processes (default: the evaluation's: the cores)"
+    )
+    ev.add_argument("--json", type=Path, metavar="PATH", help="write the figures as JSON")
+    ev.set_defaults(run=run_evaluate)
 
 
 def run_env(args: argparse.Namespace) -> int:
@@ -170,6 +191,57 @@ def run_train(args: argparse.Namespace) -> int:
         f"[bold]{figures['env_steps_per_s']:,.0f}[/] env-steps/s; last mean return "
         f"{figures['final_return']}"
     )
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(figures, indent=2) + "\n")
+    return 0
+
+
+_SPLIT_NAMES = {
+    "submission": "submission calls",
+    "partners": "partners",
+    "engine": "engine and observations",
+    "store": "store",
+}
+
+
+def run_evaluate(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from ahtbench.errors import UserError
+
+    if (args.episodes is not None and args.episodes < 1) or (
+        args.workers is not None and args.workers < 1
+    ):
+        raise UserError("--episodes and --workers must be positive")
+    console = Console()
+    with tempfile.TemporaryDirectory(prefix="ahtbench-bench-") as tmp:
+        with console.status("evaluating the bundled MLP policy on all five layouts, twice"):
+            figures = bench.bench_evaluate(
+                Path(tmp) / "results.sqlite", episodes=args.episodes, workers=args.workers
+            )
+    figures["machine"] = (
+        f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    )
+    first, stored = figures["first"], figures["stored"]
+    table = Table(
+        title=f"bundled MLP, {stored['pairs']} pairs x 2 seats x {figures['episodes']} episodes, "
+        f"{stored['workers']} worker(s)"
+    )
+    for col in ("evaluation", "wall s", "env steps/s"):
+        table.add_column(col, justify="right")
+    for name, row in (("first (fresh results file)", first), ("references stored", stored)):
+        table.add_row(name, f"{row['wall_s']:.2f}", f"{row['env_steps_per_s']:,.0f}")
+    console.print(table)
+    split = Table(title="where the time went, references stored (seconds, all workers together)")
+    for col in ("part", "seconds", "share"):
+        split.add_column(col, justify="right")
+    parts = dict(stored["split_s"]) | {"other": stored["other_s"]}
+    total = sum(parts.values()) or 1.0
+    for key, seconds in parts.items():
+        label = _SPLIT_NAMES.get(key, "other (start-up, loading, summary)")
+        split.add_row(label, f"{seconds:.2f}", f"{seconds / total:.0%}")
+    console.print(split)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(figures, indent=2) + "\n")
