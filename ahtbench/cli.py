@@ -25,6 +25,7 @@ COMMAND_MODULES = (
     "ahtbench.commands.partners",
     "ahtbench.commands.train_reference",
     "ahtbench.commands.leaderboard",
+    "ahtbench.commands.store",
     "ahtbench.commands.serve",
 )
 
