@@ -36,6 +36,7 @@ from types import MappingProxyType
 import numpy as np
 
 from ahtbench import stats
+from ahtbench.backends import LOCAL, BackendChoice
 from ahtbench.errors import UserError
 from ahtbench.evaluate import BOOTSTRAP_REPS, DEFAULT_DB, STATS_SEED, game_seed
 from ahtbench.overcooked.layouts import ALIASES, LAYOUTS
@@ -898,6 +899,7 @@ def refresh(
     registry: str | None = None,
     references=None,
     progress=None,
+    backend: BackendChoice = LOCAL,
 ) -> list:
     """Evaluate every found entry of `plan` into `db` under its label (resuming what is stored).
 
@@ -923,6 +925,8 @@ def refresh(
             name=label,
             db=str(db),
             workers=workers,
+            backend=backend.name,
+            address=backend.address,
             **({"episodes": episodes} if episodes else {}),
             **({"registry": registry} if registry else {}),
         )

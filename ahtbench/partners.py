@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ahtbench.agent import Agent
+from ahtbench.backends import LOCAL, BackendChoice, map_in_order
 from ahtbench.errors import UserError
 from ahtbench.hashing import sha256_file
 from ahtbench.overcooked.engine import DELIVERY_REWARD
@@ -390,6 +391,8 @@ def crossplay(
     seed: int = 0,
     on_pair: Callable[[str, str], None] | None = None,
     registry: PartnerRegistry | None = None,
+    backend: BackendChoice = LOCAL,
+    workers: int = 1,
 ) -> pandas.DataFrame:
     """Every partner with every partner (itself included) on one layout, in both seats.
 
@@ -403,6 +406,8 @@ def crossplay(
         seed: the game seed of every pair.
         on_pair: called with (seat0 id, seat1 id) after each pair (progress bars).
         registry: where the ids are looked up (default: the built-in registry).
+        backend: where the pairs are played (`ahtbench.backends`), one task per ordered pair.
+        workers: local processes, or the CPUs of a Ray instance started for this call.
 
     Returns:
         One row per ordered pair (len(partner_ids) ** 2 rows), columns `CROSSPLAY_COLUMNS`:
@@ -411,34 +416,46 @@ def crossplay(
     """
     import pandas  # only here: importing the registry should stay cheap
 
-    from ahtbench.rollout import play
-
     registry = registry or REGISTRY
     specs = [registry.get_spec(i) for i in partner_ids]
     for spec in specs:
         if spec.layout != layout:
             raise UserError(f"partner {spec.id!r} plays {spec.layout}, not {layout}")
     rows = []
-    for a in specs:
-        for b in specs:
-            returns = play(layout, a.make(), b.make(), episodes, seed).returns
-            std = float(returns.std(ddof=1)) if episodes > 1 else 0.0
-            rows.append(
-                (
-                    layout,
-                    a.id,
-                    b.id,
-                    episodes,
-                    seed,
-                    float(returns.mean()),
-                    1.96 * std / np.sqrt(episodes),
-                    std,
-                    float(returns.mean()) / DELIVERY_REWARD,
-                )
+    pairs = [(a.id, b.id) for a in specs for b in specs]
+    shipped = None if registry is REGISTRY else registry  # workers import the built-in one
+    calls = [(layout, a, b, episodes, seed, shipped) for a, b in pairs]
+    results = map_in_order(backend, workers, _crossplay_returns, calls)
+    for (a, b), returns in zip(pairs, results, strict=True):
+        std = float(returns.std(ddof=1)) if episodes > 1 else 0.0
+        rows.append(
+            (
+                layout,
+                a,
+                b,
+                episodes,
+                seed,
+                float(returns.mean()),
+                1.96 * std / np.sqrt(episodes),
+                std,
+                float(returns.mean()) / DELIVERY_REWARD,
             )
-            if on_pair:
-                on_pair(a.id, b.id)
+        )
+        if on_pair:
+            on_pair(a, b)
     return pandas.DataFrame(rows, columns=list(CROSSPLAY_COLUMNS))
+
+
+def _crossplay_returns(
+    layout: str, seat0: str, seat1: str, episodes: int, seed: int, registry=None
+) -> np.ndarray:
+    """One ordered pair's returns, shape (episodes,): a top-level function, so that a
+    backend's worker can run it."""
+    from ahtbench.rollout import play
+
+    registry = registry or REGISTRY
+    a, b = registry.get_spec(seat0), registry.get_spec(seat1)
+    return play(layout, a.make(), b.make(), episodes, seed).returns
 
 
 REGISTRY = PartnerRegistry()

@@ -11,6 +11,7 @@ from rich.console import Console
 
 from ahtbench import leaderboard as lb
 from ahtbench import leaderboard_formats as fmt
+from ahtbench.backends import add_backend_arguments, backend_from_args
 from ahtbench.errors import UserError
 
 
@@ -102,6 +103,7 @@ def register(subparsers) -> None:
     refresh.add_argument(
         "--registry", metavar="MODULE", help="partner registry module (default: ahtbench.partners)"
     )
+    add_backend_arguments(refresh)
     p.set_defaults(run=run)
 
 
@@ -189,6 +191,7 @@ def _refresh(plan: lb.RefreshPlan, db: Path, args: argparse.Namespace, err: Cons
                 args.workers,
                 args.registry,
                 progress=progress,
+                backend=backend_from_args(args),
             )
         played = 2 * (len(evaluation.pairs) - evaluation.skipped)
         err.print(f"{label}: {played} runs played, {2 * evaluation.skipped} already stored")

@@ -14,6 +14,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from ahtbench import partners
+from ahtbench.backends import add_backend_arguments, backend_from_args
 from ahtbench.errors import UserError
 from ahtbench.overcooked.layouts import LAYOUTS, get_layout
 from ahtbench.partners import Category, Split
@@ -77,6 +78,15 @@ def register(subparsers) -> None:
         metavar="GLOB",
         help="only partners whose id matches, e.g. 'chef*' (default: all)",
     )
+    cross.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        metavar="N",
+        help="processes playing pairs at once, or the CPUs of a Ray instance started for "
+        "--backend ray (default: 1)",
+    )
+    add_backend_arguments(cross)
     cross.add_argument("--json", type=Path, metavar="PATH", help="write the matrix as JSON")
     cross.add_argument("--csv", type=Path, metavar="PATH", help="write the matrix as CSV")
     cross.set_defaults(run=run_crossplay)
@@ -156,6 +166,8 @@ def run_crossplay(args: argparse.Namespace) -> int:
     layout = _layout_name(args.layout)
     if args.episodes < 1:
         raise UserError("--episodes must be at least 1")
+    if args.workers < 1:
+        raise UserError("--workers must be at least 1")
     ids = [
         s.id
         for s in partners.select(layout, args.split)
@@ -182,6 +194,8 @@ def run_crossplay(args: argparse.Namespace) -> int:
             args.episodes,
             args.seed,
             on_pair=lambda a, b: progress.update(task, advance=1, description=f"{a} + {b}"),
+            backend=backend_from_args(args),
+            workers=args.workers,
         )
     if args.csv:
         frame.to_csv(args.csv, index=False)

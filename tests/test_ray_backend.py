@@ -1,0 +1,143 @@
+"""The backend API without a cluster: choosing a backend, shipping files, the local pool, and
+what `--backend ray` says where Ray is not installed."""
+
+import builtins
+import os
+import sys
+
+import pytest
+
+from ahtbench import cli
+from ahtbench.backends import (
+    LOCAL,
+    RAY_INSTALL_HINT,
+    BackendChoice,
+    map_in_order,
+    open_backend,
+)
+from ahtbench.backends.files import FileBundle
+from ahtbench.errors import UserError
+
+
+def _square(x: int) -> int:
+    return x * x
+
+
+def _fail(message: str) -> None:
+    raise UserError(message)
+
+
+def test_an_unknown_backend_is_refused():
+    with pytest.raises(UserError, match="choose from local, ray"):
+        BackendChoice("slurm")
+
+
+def test_an_address_without_the_ray_backend_is_refused():
+    with pytest.raises(UserError, match="--backend ray"):
+        BackendChoice("local", "127.0.0.1:6379")
+
+
+def test_map_in_order_keeps_the_order_of_the_calls_in_a_process_pool():
+    calls = [(x,) for x in range(7)]
+    assert list(map_in_order(LOCAL, 2, _square, calls)) == [x * x for x in range(7)]
+
+
+def test_the_local_pool_returns_a_task_error_as_the_error_itself():
+    with open_backend(LOCAL, 1) as backend:
+        future = backend.submit(_fail, "bad input")
+        with pytest.raises(UserError, match="bad input"):
+            future.result()
+
+
+def test_a_bundle_keeps_paths_relative_to_the_files_common_directory(tmp_path):
+    agent = tmp_path / "sub" / "agent.py"
+    weights = tmp_path / "sub" / "weights" / "w.bin"
+    weights.parent.mkdir(parents=True)
+    agent.write_text("print('hi')\n")
+    weights.write_bytes(b"\x00\x01")
+    bundle = FileBundle.of([agent, weights, agent, tmp_path / "missing.txt"])
+    assert [rel for rel, _ in bundle.files] == ["agent.py", os.path.join("weights", "w.bin")]
+
+    copy = bundle.materialize(tmp_path / "worker")
+    assert bundle.local_path(agent, copy).read_text() == "print('hi')\n"
+    assert bundle.local_path(weights, copy).read_bytes() == b"\x00\x01"
+    assert copy.parent == tmp_path / "worker" and copy.name == bundle.digest
+
+
+def test_a_bundle_is_written_once_per_machine(tmp_path):
+    src = tmp_path / "a.txt"
+    src.write_text("one")
+    bundle = FileBundle.of([src])
+    first = bundle.materialize(tmp_path / "worker")
+    (first / "a.txt").write_text("changed by someone")  # a finished copy is never rewritten
+    assert bundle.materialize(tmp_path / "worker") == first
+    assert (first / "a.txt").read_text() == "changed by someone"
+    assert [p.name for p in (tmp_path / "worker").iterdir()] == [bundle.digest]
+
+
+def test_bundles_of_different_contents_have_different_digests(tmp_path):
+    src = tmp_path / "a.txt"
+    src.write_text("one")
+    before = FileBundle.of([src]).digest
+    src.write_text("two")
+    assert FileBundle.of([src]).digest != before
+
+
+def test_a_path_outside_the_bundle_is_refused(tmp_path):
+    (tmp_path / "in").mkdir()
+    (tmp_path / "in" / "a.txt").write_text("x")
+    bundle = FileBundle.of([tmp_path / "in" / "a.txt"])
+    with pytest.raises(ValueError, match="not in this bundle"):
+        bundle.local_path(tmp_path / "other.txt", tmp_path / "copy")
+
+
+@pytest.fixture
+def without_ray(monkeypatch):
+    """Imports of ray fail, as where the extra is not installed."""
+    real_import = builtins.__import__
+
+    def refuse_ray(name, *args, **kwargs):
+        if name == "ray" or name.startswith("ray."):
+            raise ImportError("No module named 'ray'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.delitem(sys.modules, "ray", raising=False)
+    monkeypatch.setattr(builtins, "__import__", refuse_ray)
+
+
+def test_the_ray_backend_without_ray_says_how_to_install_it(without_ray):
+    with pytest.raises(UserError) as err:
+        open_backend(BackendChoice("ray"), 1)
+    assert str(err.value) == RAY_INSTALL_HINT
+    assert "pip install 'ahtbench[ray]'" in RAY_INSTALL_HINT
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["evaluate", "agents/examples/random_agent.py", "--layouts", "cramped_room"],
+        ["partners", "crossplay", "--layout", "cramped_room", "--partners", "idle*"],
+    ],
+    ids=["evaluate", "partners-crossplay"],
+)
+def test_commands_with_backend_ray_and_no_ray_fail_in_one_line(argv, without_ray, tmp_path, capsys):
+    extra = ["--db", str(tmp_path / "r.sqlite")] if argv[0] == "evaluate" else []
+    assert cli.main([*argv, *extra, "--backend", "ray"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "pip install 'ahtbench[ray]'" in err and len(err.splitlines()) <= 2  # rich may wrap
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["evaluate"],
+        ["leaderboard"],
+        ["partners", "crossplay"],
+    ],
+    ids=lambda c: "-".join(c),
+)
+def test_every_command_that_farms_work_out_offers_backend_and_address(command, capsys):
+    with pytest.raises(SystemExit):
+        cli.build_parser().parse_args([*command, "--help"])
+    out = capsys.readouterr().out
+    assert "--backend" in out and "--address" in out
