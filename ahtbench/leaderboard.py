@@ -226,7 +226,8 @@ def load_results(paths: Sequence[str | Path], versions: tuple[str, str] | None =
                 f"(ahtbench evaluate AGENT --db {path}) or pass another --db"
             )
         try:
-            with Store(path) as store:
+            # One snapshot: evaluations writing meanwhile never leave runs without episodes.
+            with Store(path, readonly=True) as store, store.snapshot():
                 subs, eps, runs = store.submissions(), store.episodes(), store.runs()
         except (sqlite3.Error, pd.errors.DatabaseError) as err:
             raise UserError(
