@@ -3,8 +3,10 @@
 Two kinds of submission:
 
 * a Python file (``my_agent.py``) that defines ``make_agent(layout: str) -> Agent``, or else
-  exactly one class following the `Agent` protocol (``reset`` and ``act``) whose constructor takes
-  no argument or the layout name;
+  exactly one class following the `Agent` protocol (``reset`` and ``act``; subclassing
+  ``ahtbench.Agent`` is optional) whose constructor takes no argument or the layout name. Files it
+  reads outside its own folder are declared in the file, read without running it:
+  ``AHTBENCH_FILES = ["../weights/policy.pt"]`` (relative to its folder);
 * a policy checkpoint ``NAME.pt`` with its manifest ``NAME.json`` (see `ahtbench.nets`), played by
   `ahtbench.nets.PolicyAgent` on the layout it was trained for.
 
@@ -14,6 +16,7 @@ imports a submission); `load_factory` runs it and is called only inside the sand
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import importlib.util
 import inspect
@@ -29,6 +32,7 @@ from ahtbench.errors import UserError
 PYTHON_SUFFIX = ".py"
 CHECKPOINT_SUFFIX = ".pt"
 EXAMPLES_HINT = "see agents/examples/"
+DECLARED_FILES = "AHTBENCH_FILES"
 MAX_MESSAGE = 400
 
 
@@ -54,12 +58,15 @@ class Submission:
         kind: "python" or "checkpoint".
         sha256: hex digest of the file (for a checkpoint: of the .pt and its manifest together).
         layouts: the only layouts it can play (a checkpoint's), or None for any layout.
+        files: absolute paths of the files and folders it declares it reads (AHTBENCH_FILES);
+            under --isolation bwrap it can read only these besides its own folder.
     """
 
     path: Path
     kind: str
     sha256: str
     layouts: tuple[str, ...] | None = None
+    files: tuple[Path, ...] = ()
 
     @property
     def default_name(self) -> str:
@@ -103,7 +110,8 @@ def inspect_submission(path: str | Path) -> Submission:
             ) from None
         except ValueError as err:
             raise SubmissionError(f"agent file {p.name} is not Python source: {err}") from None
-        return Submission(p, "python", hashlib.sha256(source).hexdigest())
+        files = declared_files(p, source)
+        return Submission(p, "python", hashlib.sha256(source).hexdigest(), files=files)
     if p.suffix == CHECKPOINT_SUFFIX:
         from ahtbench.nets import CheckpointError, manifest_path, read_manifest  # imports torch
 
@@ -122,6 +130,43 @@ def inspect_submission(path: str | Path) -> Submission:
         f"submission {p.name} has extension {p.suffix or '(none)'!r}; expected an agent .py file "
         f"or a checkpoint .pt ({EXAMPLES_HINT})"
     )
+
+
+def declared_files(path: Path, source: bytes) -> tuple[Path, ...]:
+    """The paths an agent file declares in a top-level ``AHTBENCH_FILES = [...]`` literal,
+    resolved against its folder; read from the syntax tree, without running the file.
+
+    Raises:
+        SubmissionError: AHTBENCH_FILES is not a literal list of strings, or names a missing path.
+    """
+    value = None
+    for node in ast.parse(source, str(path)).body:
+        targets = node.targets if isinstance(node, ast.Assign) else []
+        if isinstance(node, ast.AnnAssign) and node.value is not None:
+            targets = [node.target]
+        if any(isinstance(t, ast.Name) and t.id == DECLARED_FILES for t in targets):
+            value = node.value
+    if value is None:
+        return ()
+    try:
+        names = ast.literal_eval(value)
+    except ValueError:
+        names = None
+    if not isinstance(names, list | tuple) or not all(isinstance(n, str) for n in names):
+        raise SubmissionError(
+            f"agent file {path.name}: {DECLARED_FILES} must be a literal list of path strings, "
+            f'e.g. {DECLARED_FILES} = ["../weights/policy.pt"]'
+        )
+    files = []
+    for name in names:
+        target = (path.parent / Path(name).expanduser()).resolve()
+        if not target.exists():
+            raise SubmissionError(
+                f"agent file {path.name}: {DECLARED_FILES} names {name}, which does not exist "
+                f"({target})"
+            )
+        files.append(target)
+    return tuple(dict.fromkeys(files))
 
 
 def load_module(path: Path) -> ModuleType:
@@ -172,6 +217,8 @@ def find_factory(module: ModuleType, filename: str) -> Callable[[str], object]:
             f"({names}); define make_agent(layout) to say which one to play"
         )
     cls = classes[0]
+    if not _defines_init(cls):  # e.g. a subclass of the Agent protocol without __init__
+        return lambda layout: cls()
     params = [
         p
         for p in inspect.signature(cls).parameters.values()
@@ -190,6 +237,15 @@ def find_factory(module: ModuleType, filename: str) -> Callable[[str], object]:
         for p in inspect.signature(cls).parameters.values()
     )
     return cls if accepts_layout else (lambda layout: cls())
+
+
+def _defines_init(cls: type) -> bool:
+    """Whether a class of the MRO other than object and typing's protocols defines __init__."""
+    return any(
+        vars(klass).get("__init__", object.__init__) is not object.__init__
+        and not getattr(klass, "_is_protocol", False)
+        for klass in cls.__mro__
+    )
 
 
 def check_agent(agent: object, filename: str) -> Agent:

@@ -21,13 +21,16 @@ from ahtbench.nets import ActorCritic, PolicyConfig
 from ahtbench.overcooked import engine
 from ahtbench.overcooked.layouts import get_layout
 from ahtbench.overcooked.observe import observe
-from ahtbench.sandbox import Sandbox
+from ahtbench.sandbox import Limits, Sandbox
 from ahtbench.store import Store
 from ahtbench.submission import SubmissionError, inspect_submission, load_factory
 
 REPO = Path(__file__).resolve().parents[1]
 EXAMPLES = REPO / "agents" / "examples"
 FAKE = "tests.fixtures.fake_partners"
+# Tests whose submission reports back through a file need a level that lets it write one;
+# tests/test_isolation.py holds what bwrap keeps a submission from.
+WRITES_FILES = Limits(isolation="process")
 BASE_ARGS = ["--registry", FAKE, "--layouts", "cramped_room", "--partners", "idle*"]
 BASE_ARGS += ["--episodes", "2"]  # 4 games per act call
 
@@ -330,7 +333,7 @@ def test_submission_receives_only_layout_game_count_seed_and_observations(tmp_pa
                 return np.zeros(len(args[0]), int)
         """,
     )
-    with Sandbox(sub) as sandbox:
+    with Sandbox(sub, WRITES_FILES) as sandbox:
         agent = sandbox.agent("cramped_room")
         agent.reset(4, 1)
         agent.act(_obs())
@@ -406,7 +409,7 @@ def test_closing_the_sandbox_kills_processes_the_submission_started(tmp_path):
         """,
     )
     with pytest.raises(SubmissionError, match="has no reset or act"):
-        Sandbox(sub).load("cramped_room")
+        Sandbox(sub, WRITES_FILES).load("cramped_room")
     assert _wait_gone(int(pid_file.read_text()))
 
 
@@ -424,8 +427,10 @@ def test_submission_process_dies_with_a_killed_evaluator(tmp_path):
         """,
     )
     script = (
-        "from ahtbench.sandbox import Sandbox; from ahtbench.submission import inspect_submission;"
-        f"Sandbox(inspect_submission({str(tmp_path / 'agent.py')!r})).load('cramped_room')"
+        "from ahtbench.sandbox import Limits, Sandbox;"
+        "from ahtbench.submission import inspect_submission;"
+        f"Sandbox(inspect_submission({str(tmp_path / 'agent.py')!r}), "
+        "Limits(isolation='process')).load('cramped_room')"
     )
     evaluator = subprocess.Popen([sys.executable, "-c", script], cwd=REPO)
     deadline = time.monotonic() + 60

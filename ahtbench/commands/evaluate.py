@@ -109,7 +109,8 @@ def run(args: argparse.Namespace) -> int:
     played = 2 * (len(evaluation.pairs) - evaluation.skipped)
     skipped = f" ({2 * evaluation.skipped} already stored)" if evaluation.skipped else ""
     out.print(
-        f"{evaluation.record.name}: {played} runs played in {wall:.1f} s{skipped}; "
+        f"{evaluation.record.name}: {played} runs played in {wall:.1f} s{skipped}, isolation "
+        f"{evaluation.config.isolation}; "
         f"results in {config.db}" + (f", summary in {config.json}" if config.json else ""),
         highlight=False,
     )

@@ -80,22 +80,6 @@ class EvalConfig:
             "(default: the machine's cores, at most one per layout to play)",
         },
     )
-    backend: str = field(
-        default="local",
-        metadata={
-            "metavar": "NAME",
-            "help": "where layouts are played: local processes, or ray (a Ray cluster; needs the "
-            "ray extra: pip install 'ahtbench[ray]') (default: local)",
-        },
-    )
-    address: str | None = field(
-        default=None,
-        metadata={
-            "metavar": "ADDR",
-            "help": "with --backend ray: the cluster's address, e.g. 10.0.0.1:6379 (default: "
-            "RAY_ADDRESS, else a Ray instance with --workers CPUs started for this command)",
-        },
-    )
     db: str = field(default=DEFAULT_DB, metadata={"metavar": "PATH", "help": "SQLite results file"})
     json: str | None = field(
         default=None, metadata={"metavar": "PATH", "help": "also write a JSON summary here"}
@@ -132,6 +116,15 @@ class EvalConfig:
         default=Limits.memory_mb,
         metadata={"metavar": "MIB", "help": "address-space limit of the submission process in MiB"},
     )
+    isolation: str = field(
+        default=Limits.isolation,
+        metadata={
+            "metavar": "LEVEL",
+            "help": "how the submission runs: bwrap (bubblewrap: read-only files, no network), "
+            "process (its own process, your rights), none (inside the evaluator, for debugging); "
+            "default auto: bwrap where it works, else process with a warning",
+        },
+    )
 
     @property
     def limits(self) -> Limits:
@@ -140,4 +133,5 @@ class EvalConfig:
             call_s=self.call_timeout,
             total_s=self.time_budget,
             memory_mb=self.memory_mb,
+            isolation=self.isolation,
         )

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import json
+import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from ahtbench import __version__
-from ahtbench.backends import LOCAL, BackendChoice
 from ahtbench.errors import UserError
 from ahtbench.evaluate.config import DEFAULT_EPISODES, DEFAULT_SEED, EvalConfig, default_workers
 from ahtbench.evaluate.layout_batch import TimeSplit
@@ -22,21 +22,24 @@ from ahtbench.evaluate.references import (
     _reference_returns,
 )
 from ahtbench.evaluate.summary import summarize
-from ahtbench.evaluate.workers import Task, _Players, play_tasks, submission_files
+from ahtbench.evaluate.workers import Task, _Players, play_tasks
 from ahtbench.hashing import sha256_file
 from ahtbench.overcooked.layouts import LAYOUTS, get_layout
 from ahtbench.sandbox import Limits, Sandbox
+from ahtbench.sandbox.isolation import resolve as resolve_isolation
 from ahtbench.store import Store, SubmissionRecord, now
 from ahtbench.submission import Submission, SubmissionError, inspect_submission
 
 
 @dataclass(frozen=True)
 class Progress:
-    """Callbacks for a progress display: start(total runs), advance(runs, episodes), note(text)."""
+    """Callbacks for a progress display: start(total runs), advance(runs, episodes), note(text),
+    warn(one line; default: printed to stderr)."""
 
     start: Callable[[int], None] = lambda total: None
     advance: Callable[[int, int], None] = lambda runs, episodes: None
     note: Callable[[str], None] = lambda text: None
+    warn: Callable[[str], None] = lambda text: print(f"warning: {text}", file=sys.stderr)
 
 
 def resolve_layouts(requested: Iterable[str] | None, submission: Submission) -> tuple[str, ...]:
@@ -100,9 +103,12 @@ def evaluate(
         raise UserError(f"--episodes must be at least 1, got {config.episodes}")
     if config.workers is not None and config.workers < 1:
         raise UserError(f"--workers must be at least 1, got {config.workers}")
-    backend = BackendChoice(config.backend, config.address)
     submission = inspect_submission(config.path)
     layouts = resolve_layouts(config.layouts, submission)
+    isolation, warning = resolve_isolation(config.isolation)  # auto: bwrap, else process
+    if warning:
+        progress.warn(warning)
+    config = replace(config, isolation=isolation)
     partner_set = partner_set or PartnerSet(config.registry)
     specs = partner_set.held_out(layouts, config.partners)
     for spec in specs:  # a partner that cannot be built (a missing asset) fails before any run
@@ -123,7 +129,6 @@ def evaluate(
             sandbox.load(layout)
         inputs = {p: sha256_file(p) for p in sorted(sandbox.inputs) if Path(p).is_file()}
         inputs.pop(str(submission.path), None)
-        files = submission_files(submission, inputs)
         record = SubmissionRecord(
             name=config.name or submission.default_name,
             kind=submission.kind,
@@ -144,23 +149,15 @@ def evaluate(
             ]
             tasks += _reference_tasks(store, partner_set, specs, references)
             workers = config.workers or default_workers(len(tasks))
-            if workers > 1 or not backend.is_local:
+            if workers > 1:
                 players.close()
             progress.start(sum(t.runs for t in tasks))
             split = _run_tasks(
-                store,
-                tasks,
-                config,
-                workers,
-                players,
-                partner_set,
-                sub_id,
-                progress,
-                backend,
-                files,
+                store, tasks, config, workers, players, partner_set, sub_id, progress
             )
             summary = summarize(store, sub_id, pairs, partner_set.version, references)
             summary["seed"] = config.seed
+            summary["isolation"] = config.isolation
     finally:
         players.close()
     evaluation = Evaluation(
@@ -191,8 +188,6 @@ def _run_tasks(
     partner_set: PartnerSet,
     sub_id: int,
     progress: Progress,
-    backend: BackendChoice = LOCAL,
-    files: Sequence[str] = (),
 ) -> TimeSplit:
     """Play the tasks, committing each layout's runs in one transaction as its batch finishes.
 
@@ -202,7 +197,7 @@ def _run_tasks(
     ids: dict[str, int] = {}
     total_agent_s = 0.0
     split = TimeSplit()
-    for task, outcome in play_tasks(tasks, workers, players, backend, files):
+    for task, outcome in play_tasks(tasks, workers, players):
         if isinstance(task.agent, Reference):
             if task.agent.name not in ids:
                 ids[task.agent.name] = store.submission_id(

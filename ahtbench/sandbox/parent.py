@@ -1,0 +1,399 @@
+"""The evaluator's side of a sandbox: starts the submission process and plays it as an `Agent`.
+
+The evaluator (parent) starts ``python -m ahtbench.sandbox`` (child, `ahtbench.sandbox.child`) in a
+new session and a fresh temporary working directory, under bubblewrap at the ``bwrap`` level
+(`ahtbench.sandbox.isolation`). They talk over `ahtbench.sandbox.channel`. The child sees only what
+an `Agent` is given: the layout name, the number of games, a seed and observations; never partner
+ids, weights or the results store.
+
+Breaking a limit (`Limits`), raising, returning invalid actions, or dying ends the evaluation with
+one `SubmissionError` line; the child's whole process group (under bwrap: its PID namespace) is
+killed.
+"""
+
+from __future__ import annotations
+
+import json
+import mmap
+import os
+import select
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ahtbench.overcooked.engine import N_ACTIONS
+from ahtbench.overcooked.layouts import get_layout
+from ahtbench.overcooked.observe import observation_shape
+from ahtbench.sandbox import channel, isolation
+from ahtbench.sandbox.limits import DEFAULT_LIMITS, Limits
+from ahtbench.submission import Submission, SubmissionError, one_line
+
+_OUTPUT_TAIL = 2000
+STARTUP_S = 60.0
+_NAMESPACE_EXIT_S = 10.0
+
+
+class Sandbox:
+    """Parent side: one submission process; `agent(layout)` gives an `Agent` that plays through it.
+
+    Use as a context manager, or call `close()`; both kill the process.
+    """
+
+    def __new__(cls, submission: Submission, limits: Limits = DEFAULT_LIMITS):
+        if cls is Sandbox and limits.isolation == "none":
+            from ahtbench.sandbox.in_process import InProcessSandbox
+
+            return super().__new__(InProcessSandbox)
+        return super().__new__(cls)
+
+    def __init__(self, submission: Submission, limits: Limits = DEFAULT_LIMITS) -> None:
+        self.submission = submission
+        self.limits = limits
+        self.isolation, self.warning = isolation.resolve(limits.isolation)
+        self.time_used = 0.0
+        self.inputs: set[str] = set()
+        self._loaded: set[str] = set()
+        self._proc: subprocess.Popen | None = None
+        self._workdir: str | None = None
+        self._namespace_pid: int | None = None
+        self._output = bytearray()
+        self._output_total = 0
+        self._flooded = False
+        self._n_games = 0
+        self._shape: tuple[int, ...] = ()
+        self._start()
+
+    # -- process lifetime ------------------------------------------------------------------------
+
+    def _start(self) -> None:
+        to_child_r, to_child_w = os.pipe()
+        from_child_r, from_child_w = os.pipe()
+        self._mem_fd = channel.memory_file()
+        self._mem_size = 0
+        self._map: mmap.mmap | None = None
+        env = dict(os.environ)
+        # The evaluator already keeps a core busy; a submission's math libraries get the other.
+        for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+            env.setdefault(var, "1")
+        package_root = Path(__file__).resolve().parents[2]
+        env["PYTHONPATH"] = os.pathsep.join(
+            p for p in (str(package_root), env.get("PYTHONPATH")) if p
+        )
+        # Never the user's working directory, where a relative path would reach their files.
+        self._workdir = tempfile.mkdtemp(prefix="ahtbench-submission-")
+        env["PWD"] = self._workdir
+        config = {
+            "read_fd": to_child_r,
+            "write_fd": from_child_w,
+            "mem_fd": self._mem_fd,
+            "memory_mb": self.limits.memory_mb,
+            "path": str(self.submission.path),
+            "kind": self.submission.kind,
+            "layouts": self.submission.layouts,
+            "files": [str(f) for f in self.submission.files],
+            "pid_namespace": self.isolation == "bwrap",
+        }
+        command = [sys.executable, "-m", "ahtbench.sandbox", json.dumps(config)]
+        fds = [to_child_r, from_child_w, self._mem_fd]
+        info_r = None
+        if self.isolation == "bwrap":
+            from ahtbench.native import cache_dir
+
+            info_r, info_w = os.pipe()
+            fds.append(info_w)
+            env["AHTBENCH_CACHE"] = str(cache_dir())
+            prefix = isolation.bwrap_prefix(
+                package_root,
+                self.submission.path.parent,
+                self.submission.files,
+                self.limits.memory_mb,
+                info_w,
+            )
+            command = prefix + command
+        try:
+            self._proc = subprocess.Popen(
+                command,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                pass_fds=fds,
+                start_new_session=True,
+                cwd=self._workdir,
+                env=env,
+            )
+        finally:
+            for fd in fds[:2] + fds[3:]:
+                os.close(fd)
+        self._send_fd, self._recv_fd = to_child_w, from_child_r
+        self._poller = select.poll()
+        self._poller.register(from_child_r, select.POLLIN)
+        self._drain = threading.Thread(target=self._drain_output, daemon=True)
+        self._drain.start()
+        try:
+            # Start-up runs only ahtbench's own code: it has a fixed limit and uses no budget.
+            self._reply("start-up", STARTUP_S, budgeted=False)
+        finally:
+            if info_r is not None:
+                self._namespace_pid = _read_child_pid(info_r)
+
+    def _drain_output(self) -> None:
+        """Read what the submission prints (keeping the tail) and kill it past the cap."""
+        stream = self._proc.stdout
+        try:
+            while chunk := stream.read1(1 << 16):
+                self._output_total += len(chunk)
+                self._output += chunk
+                del self._output[:-_OUTPUT_TAIL]
+                if self._output_total > self.limits.output_bytes and not self._flooded:
+                    self._flooded = True
+                    self._kill()
+        except (OSError, ValueError):  # the stream was closed under us by close()
+            pass
+
+    def _kill(self) -> None:
+        proc = self._proc
+        if proc is not None and proc.poll() is None:
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                proc.kill()
+
+    def close(self) -> None:
+        """Stop the submission process (and anything it started) and release the channel."""
+        if self._proc is None:
+            return
+        self._kill()
+        self._proc.wait()
+        if self._namespace_pid is not None:
+            # bwrap's init dies with bwrap, and the kernel kills the whole PID namespace with it;
+            # wait for that, so that nothing the submission started outlives the evaluation.
+            _wait_exited(self._namespace_pid, _NAMESPACE_EXIT_S)
+            self._namespace_pid = None
+        self._drain.join(timeout=5)
+        os.close(self._send_fd)
+        os.close(self._recv_fd)
+        self._proc.stdout.close()
+        os.close(self._mem_fd)
+        self._proc = None
+        shutil.rmtree(self._workdir, ignore_errors=True)
+
+    def __enter__(self) -> Sandbox:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    # -- errors ----------------------------------------------------------------------------------
+
+    def _fail(self, message: str) -> SubmissionError:
+        self.close()
+        return SubmissionError(f"{self.submission.describe()}: {message}")
+
+    def _death(self, phase: str) -> SubmissionError:
+        rc = None
+        if self._proc is not None:
+            try:
+                rc = self._proc.wait(timeout=2)
+            except subprocess.TimeoutExpired:  # alive but has closed its end of the channel
+                self._kill()
+                rc = self._proc.wait()
+        self._drain.join(timeout=5)
+        if self._flooded:
+            return self._fail(
+                f"printed more than {self.limits.output_bytes} bytes during {phase} "
+                "(stdout and stderr are captured, not shown); print less"
+            )
+        if rc is not None and rc > 128 and self.isolation == "bwrap":
+            rc = 128 - rc  # bwrap exits with 128 + the signal that killed the submission
+        if rc is not None and rc < 0:
+            try:
+                what = f"was killed by {signal.Signals(-rc).name}"
+            except ValueError:
+                what = f"was killed by signal {-rc}"
+        else:
+            what = f"exited with code {rc}"
+        tail = self._output.decode("utf-8", "replace").strip().splitlines()
+        last = f"; last output: {one_line(tail[-1], 160)}" if tail else ""
+        return self._fail(f"the submission process {what} during {phase}{last}")
+
+    # -- the channel -----------------------------------------------------------------------------
+
+    def _reply(self, phase: str, timeout: float, budgeted: bool = True) -> dict | None:
+        """Wait for the child's answer; None for an act acknowledgement, else its JSON dict."""
+        wait = min(timeout, self.limits.total_s - self.time_used) if budgeted else timeout
+        start = time.perf_counter()
+        try:
+            message = channel.read_message(self._recv_fd, self._poller, start + max(wait, 0.0))
+        except (channel.ChannelClosed, OSError):
+            raise self._death(phase) from None
+        finally:
+            if budgeted:
+                self.time_used += time.perf_counter() - start
+        if message is None:
+            if self._proc.poll() is not None or self._flooded:
+                raise self._death(phase)
+            if wait < timeout:
+                raise self._fail(
+                    f"used up its total time budget of {self.limits.total_s:g} s during {phase}"
+                )
+            raise self._fail(f"{phase} did not return within {timeout:g} s")
+        tag, body = message
+        if tag == channel.OK:
+            return None
+        if tag == channel.JSON:
+            return json.loads(body)
+        if tag == channel.ERROR:
+            raise self._fail(body.decode("utf-8", "replace"))
+        if tag == channel.REFUSED:  # the loader's own complaint, already a full sentence
+            self.close()
+            raise SubmissionError(body.decode("utf-8", "replace"))
+        raise self._fail(f"the submission process sent an unexpected message during {phase}")
+
+    def _request(self, phase: str, timeout: float, tag: bytes, body: bytes = b"") -> dict | None:
+        if self._proc is None:
+            raise SubmissionError(f"{self.submission.describe()}: the sandbox is closed")
+        try:
+            channel.write(self._send_fd, tag, body)
+        except OSError:
+            raise self._death(phase) from None
+        return self._reply(phase, timeout)
+
+    def _control(self, phase: str, timeout: float, **message) -> dict:
+        return self._request(phase, timeout, channel.JSON, json.dumps(message).encode()) or {}
+
+    # -- the Agent operations --------------------------------------------------------------------
+
+    def load(self, layout: str) -> None:
+        """Import the submission (once) and make its agent for `layout`."""
+        if layout in self._loaded:
+            return
+        phase = f"make_agent({layout!r})" if self._loaded else f"import + make_agent({layout!r})"
+        reply = self._control(phase, self.limits.load_s, op="load", layout=layout)
+        self.inputs.update(reply.get("inputs", []))
+        self._loaded.add(layout)
+
+    def reset(self, layout: str, n_games: int, seed: int) -> None:
+        """Start `n_games` new games of `layout` for the submission's agent of that layout."""
+        self.load(layout)
+        shape = observation_shape(get_layout(layout))
+        offset = channel.action_offset(n_games, shape)
+        size = offset + 8 * n_games
+        if size > self._mem_size:
+            os.ftruncate(self._mem_fd, size)
+            self._map = mmap.mmap(self._mem_fd, size)
+            self._mem_size = size
+        self._obs = np.ndarray((n_games, *shape), np.uint8, self._map, 0)
+        self._actions = np.ndarray((n_games,), np.int64, self._map, offset)
+        self._n_games, self._shape = n_games, (n_games, *shape)
+        self._control(
+            "reset()",
+            self.limits.call_s,
+            op="reset",
+            layout=layout,
+            n=n_games,
+            seed=int(seed),
+            shape=list(shape),
+            size=size,
+        )
+
+    def send_act(self, *parts: np.ndarray) -> None:
+        """Hand one observation batch to the submission; `receive_act` collects its answer.
+
+        Args:
+            parts: (B_i, H, W, 26) uint8 arrays whose concatenation is the (B, H, W, 26) batch
+                (passing parts saves a copy).
+        """
+        if self._proc is None:
+            raise SubmissionError(f"{self.submission.describe()}: the sandbox is closed")
+        start = 0
+        for part in parts:
+            stop = start + len(part)
+            if part.shape[1:] != self._shape[1:] or stop > self._shape[0]:
+                raise ValueError(f"observations {part.shape} do not fit the batch {self._shape}")
+            np.copyto(self._obs[start:stop], part)
+            start = stop
+        if start != self._shape[0]:
+            raise ValueError(f"observations for {start} games; the batch has {self._shape[0]}")
+        try:
+            channel.write(self._send_fd, channel.ACT)
+        except OSError:
+            raise self._death("act()") from None
+
+    def receive_act(self) -> np.ndarray:
+        """(B,) int64 actions for the batch given to `send_act`."""
+        self._reply("act()", self.limits.call_s)
+        actions = self._actions.copy()
+        if actions.size and (actions.min() < 0 or actions.max() >= N_ACTIONS):
+            raise self._fail("wrote invalid actions to the shared action buffer")
+        return actions
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        self.send_act(obs)
+        return self.receive_act()
+
+    def agent(self, layout: str) -> SandboxAgent:
+        """The submission's agent for `layout`, as an `Agent`."""
+        return SandboxAgent(self, layout)
+
+
+class SandboxAgent:
+    """An `Agent` view of one layout's agent in a `Sandbox` (send_act/receive_act overlap work)."""
+
+    def __init__(self, sandbox: Sandbox, layout: str) -> None:
+        self.sandbox = sandbox
+        self.layout = layout
+
+    def reset(self, n_games: int, seed: int) -> None:
+        self.sandbox.reset(self.layout, n_games, seed)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return self.sandbox.act(obs)
+
+    def send_act(self, *parts: np.ndarray) -> None:
+        self.sandbox.send_act(*parts)
+
+    def receive_act(self) -> np.ndarray:
+        return self.sandbox.receive_act()
+
+
+def _read_child_pid(info_fd: int) -> int | None:
+    """The host PID of bwrap's init in the new PID namespace, from bwrap's --info-fd JSON."""
+    try:
+        poller = select.poll()
+        poller.register(info_fd, select.POLLIN)
+        data = b""
+        while poller.poll(1000) and (chunk := os.read(info_fd, 4096)):
+            data += chunk
+            try:
+                return int(json.loads(data)["child-pid"])
+            except (ValueError, KeyError):
+                continue
+        return None
+    finally:
+        os.close(info_fd)
+
+
+def _wait_exited(pid: int, seconds: float) -> None:
+    """Wait until `pid` has exited (gone or a zombie), at most `seconds`."""
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_text()
+        except OSError:
+            return
+        if stat.rsplit(")", 1)[1].split()[0] in ("Z", "X"):
+            return
+        time.sleep(0.01)
