@@ -80,6 +80,22 @@ class EvalConfig:
             "(default: the machine's cores, at most one per layout to play)",
         },
     )
+    backend: str = field(
+        default="local",
+        metadata={
+            "metavar": "NAME",
+            "help": "where layouts are played: local processes, or ray (a Ray cluster; needs the "
+            "ray extra: pip install 'ahtbench[ray]') (default: local)",
+        },
+    )
+    address: str | None = field(
+        default=None,
+        metadata={
+            "metavar": "ADDR",
+            "help": "with --backend ray: the cluster's address, e.g. 10.0.0.1:6379 (default: "
+            "RAY_ADDRESS, else a Ray instance with --workers CPUs started for this command)",
+        },
+    )
     db: str = field(default=DEFAULT_DB, metadata={"metavar": "PATH", "help": "SQLite results file"})
     json: str | None = field(
         default=None, metadata={"metavar": "PATH", "help": "also write a JSON summary here"}

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from ahtbench import __version__
+from ahtbench.backends import LOCAL, BackendChoice
 from ahtbench.errors import UserError
 from ahtbench.evaluate.config import DEFAULT_EPISODES, DEFAULT_SEED, EvalConfig, default_workers
 from ahtbench.evaluate.layout_batch import TimeSplit
@@ -22,7 +23,7 @@ from ahtbench.evaluate.references import (
     _reference_returns,
 )
 from ahtbench.evaluate.summary import summarize
-from ahtbench.evaluate.workers import Task, _Players, play_tasks
+from ahtbench.evaluate.workers import Task, _Players, play_tasks, submission_files
 from ahtbench.hashing import sha256_file
 from ahtbench.overcooked.layouts import LAYOUTS, get_layout
 from ahtbench.sandbox import Limits, Sandbox
@@ -103,6 +104,7 @@ def evaluate(
         raise UserError(f"--episodes must be at least 1, got {config.episodes}")
     if config.workers is not None and config.workers < 1:
         raise UserError(f"--workers must be at least 1, got {config.workers}")
+    backend = BackendChoice(config.backend, config.address)
     submission = inspect_submission(config.path)
     layouts = resolve_layouts(config.layouts, submission)
     isolation, warning = resolve_isolation(config.isolation)  # auto: bwrap, else process
@@ -129,6 +131,7 @@ def evaluate(
             sandbox.load(layout)
         inputs = {p: sha256_file(p) for p in sorted(sandbox.inputs) if Path(p).is_file()}
         inputs.pop(str(submission.path), None)
+        files = submission_files(submission, inputs)
         record = SubmissionRecord(
             name=config.name or submission.default_name,
             kind=submission.kind,
@@ -149,11 +152,20 @@ def evaluate(
             ]
             tasks += _reference_tasks(store, partner_set, specs, references)
             workers = config.workers or default_workers(len(tasks))
-            if workers > 1:
+            if workers > 1 or not backend.is_local:
                 players.close()
             progress.start(sum(t.runs for t in tasks))
             split = _run_tasks(
-                store, tasks, config, workers, players, partner_set, sub_id, progress
+                store,
+                tasks,
+                config,
+                workers,
+                players,
+                partner_set,
+                sub_id,
+                progress,
+                backend,
+                files,
             )
             summary = summarize(store, sub_id, pairs, partner_set.version, references)
             summary["seed"] = config.seed
@@ -188,6 +200,8 @@ def _run_tasks(
     partner_set: PartnerSet,
     sub_id: int,
     progress: Progress,
+    backend: BackendChoice = LOCAL,
+    files: Sequence[str] = (),
 ) -> TimeSplit:
     """Play the tasks, committing each layout's runs in one transaction as its batch finishes.
 
@@ -197,7 +211,7 @@ def _run_tasks(
     ids: dict[str, int] = {}
     total_agent_s = 0.0
     split = TimeSplit()
-    for task, outcome in play_tasks(tasks, workers, players):
+    for task, outcome in play_tasks(tasks, workers, players, backend, files):
         if isinstance(task.agent, Reference):
             if task.agent.name not in ids:
                 ids[task.agent.name] = store.submission_id(
