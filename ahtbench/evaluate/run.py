@@ -12,6 +12,7 @@ from pathlib import Path
 from ahtbench import __version__
 from ahtbench.backends import LOCAL, BackendChoice
 from ahtbench.errors import UserError
+from ahtbench.evaluate.claims import SharedReferences
 from ahtbench.evaluate.config import DEFAULT_EPISODES, DEFAULT_SEED, EvalConfig, default_workers
 from ahtbench.evaluate.layout_batch import TimeSplit
 from ahtbench.evaluate.pairs import Pair, game_seed
@@ -150,7 +151,9 @@ def evaluate(
                 Task(batch, submission, partner_set.module_name, config.limits)
                 for batch in by_layout(todo)
             ]
-            tasks += _reference_tasks(store, partner_set, specs, references)
+            # Reference pairs go first: concurrent evaluations of this file wait for them.
+            shared = SharedReferences(store, partner_set.version, progress.note)
+            tasks = shared.claim(_reference_tasks(store, partner_set, specs, references)) + tasks
             workers = config.workers or default_workers(len(tasks))
             if workers > 1 or not backend.is_local:
                 players.close()
@@ -167,6 +170,21 @@ def evaluate(
                 backend,
                 files,
             )
+            while more := shared.wait():  # reference pairs whose claimant died: ours now
+                split.add(
+                    _run_tasks(
+                        store,
+                        more,
+                        config,
+                        workers,
+                        players,
+                        partner_set,
+                        sub_id,
+                        progress,
+                        backend,
+                        files,
+                    )
+                )
             summary = summarize(store, sub_id, pairs, partner_set.version, references)
             summary["seed"] = config.seed
             summary["isolation"] = config.isolation
