@@ -133,13 +133,14 @@ def claim(
     return MINE
 
 
-def release(db: sqlite3.Connection, keys: list[PairClaim], me: Claimant) -> None:
-    """Drop my claims on `keys` (work given up: the next process that needs it computes it)."""
-    for key in keys:
-        db.execute(
-            f"DELETE FROM claims WHERE {_WHERE} AND host = ? AND pid = ?",
-            (*key.values(), me.host, me.pid),
-        )
+def holds_any(db: sqlite3.Connection, me: Claimant) -> bool:
+    row = db.execute("SELECT 1 FROM claims WHERE host = ? AND pid = ? LIMIT 1", (me.host, me.pid))
+    return row.fetchone() is not None
+
+
+def release_all(db: sqlite3.Connection, me: Claimant) -> None:
+    """Drop my claims (work given up: the next process that needs it computes it)."""
+    db.execute("DELETE FROM claims WHERE host = ? AND pid = ?", (me.host, me.pid))
 
 
 def finish(db: sqlite3.Connection, keys: list[PairClaim]) -> None:

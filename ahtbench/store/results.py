@@ -100,7 +100,16 @@ class Store:
 
     def close(self) -> None:
         if self.db is not None:
+            if not self.readonly and self._holds_claims():
+                self._release_claims()
             self.db.close()
+            self.db = None
+
+    def _holds_claims(self) -> bool:
+        try:
+            return claims.holds_any(self.db, self.me)
+        except sqlite3.Error:
+            return False
 
     def __enter__(self) -> Store:
         return self
@@ -324,26 +333,33 @@ class Store:
     # -- claims on shared work (see ahtbench/store/claims.py) ---------------------------------
 
     @_guarded
-    def claim_pair(self, key: PairClaim, activity: str, lease_s: float = claims.LEASE_S) -> str:
-        """Claim a pair to compute it: claims.MINE, or DONE (stored) or TAKEN (another live
-        process computes it)."""
-        if claims.pair_done(self.db, key):
-            return claims.DONE
+    def claim_pairs(
+        self, keys: list[PairClaim], activity: str, lease_s: float = claims.LEASE_S
+    ) -> list[str]:
+        """Claim pairs to compute them, all in one transaction: per key claims.MINE, DONE
+        (stored already) or TAKEN (another live process computes it).
+
+        Args:
+            activity: what this process will do with them, shown to processes that wait.
+        """
         with self.write() as db:
-            return claims.claim(db, key, self.me, activity, lease_s)
+            return [claims.claim(db, key, self.me, activity, lease_s) for key in keys]
 
     @_guarded
-    def pair_state(self, key: PairClaim) -> str:
-        """claims.DONE, MINE, TAKEN or FREE (unclaimed, or its claimant died); reads only."""
+    def pair_states(self, keys: list[PairClaim]) -> list[str]:
+        """Per key claims.DONE, MINE, TAKEN or FREE (unclaimed, or its claimant died), read
+        from one snapshot without taking the write lock."""
         with self.snapshot():
-            return claims.state(self.db, key, self.me)
+            return [claims.state(self.db, key, self.me) for key in keys]
 
-    @_guarded
-    def release_pairs(self, keys: list[PairClaim]) -> None:
-        """Give up this process's claims on `keys`."""
-        if keys:
+    def _release_claims(self) -> None:
+        """Give up what this process claimed and did not store, so that others take it over
+        at once rather than when they notice it has gone."""
+        try:
             with self.write() as db:
-                claims.release(db, keys, self.me)
+                claims.release_all(db, self.me)
+        except (sqlite3.Error, StoreError):
+            pass  # a damaged or locked file: the claims then expire with this process
 
     # -- reading -------------------------------------------------------------------------------
 
