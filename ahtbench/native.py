@@ -35,7 +35,9 @@ FLAGS = (
 _failures: dict[Path, str] = {}
 
 
-def _cache_dir() -> Path:
+def cache_dir() -> Path:
+    """Where ahtbench keeps what it rebuilds: $AHTBENCH_CACHE, else $XDG_CACHE_HOME/ahtbench, else
+    ~/.cache/ahtbench (outside any work tree, so it outlives a fresh checkout)."""
     if os.environ.get("AHTBENCH_CACHE"):
         return Path(os.environ["AHTBENCH_CACHE"])
     xdg = os.environ.get("XDG_CACHE_HOME")
@@ -59,7 +61,7 @@ def load(source: Path) -> ctypes.CDLL | None:
         b"\0".join([source.read_bytes(), compiler.encode(), *map(str.encode, FLAGS)])
     )
     key.update(_cpu().encode())
-    path = _cache_dir() / f"{source.stem}-{key.hexdigest()[:16]}.so"
+    path = cache_dir() / f"{source.stem}-{key.hexdigest()[:16]}.so"
     try:
         if not path.is_file():
             path.parent.mkdir(parents=True, exist_ok=True)

@@ -12,19 +12,155 @@ from ahtbench.train import entries
 from ahtbench.train import reference as ref
 
 ENTRIES = ("sp", "br8", "br-hgamma")
+SMOKE = entries.BUDGETS["smoke"]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def own_cache(tmp_path_factory):
+    """Resume state and cached population agents go to a cache of this module's own (also seen
+    by worker processes, which inherit the environment), never the user's."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("AHTBENCH_CACHE", str(tmp_path_factory.mktemp("cache")))
+        yield
 
 
 @pytest.fixture(scope="module")
 def smoke(tmp_path_factory):
     out = tmp_path_factory.mktemp("reference")
-    rows = ref.train_reference(["cramped_room"], ENTRIES, entries.BUDGETS["smoke"], out)
+    rows = ref.train_reference(["cramped_room"], ENTRIES, SMOKE, out)
     return out, rows
 
 
-def test_smoke_budget_writes_every_requested_entry(smoke):
+def test_smoke_budget_writes_every_requested_entry_for_every_training_seed(smoke):
     out, rows = smoke
-    assert [r["entry"] for r in rows] == list(ENTRIES)
-    assert all((out / "cramped_room" / f"{key}.pt").is_file() for key in ENTRIES)
+    expected = [(key, k) for key in ENTRIES for k in entries.TRAINING_SEEDS]
+    assert [(r["entry"], r["training_seed"]) for r in rows] == expected
+    names = [entries.ENTRIES[key].checkpoint_name(k) for key, k in expected]
+    assert names[:3] == ["sp.pt", "sp-seed1.pt", "sp-seed2.pt"]
+    assert all((out / "cramped_room" / name).is_file() for name in names)
+
+
+def test_sp_of_training_seed_k_is_population_agent_k(smoke):
+    out, _ = smoke
+    for k in entries.TRAINING_SEEDS:
+        copy = nets.read_manifest(out / "cramped_room" / entries.ENTRIES["sp"].checkpoint_name(k))
+        agent = nets.read_manifest(out / "cramped_room" / "population" / f"sp-s{k}.pt")
+        assert copy.extra["training_seed"] == k and copy.extra["source_sha256"] == agent.sha256
+
+
+def test_best_response_training_seeds_are_distinct_ppo_seeds_over_one_population(smoke):
+    out, _ = smoke
+    manifests = [
+        nets.read_manifest(out / "cramped_room" / entries.ENTRIES["br8"].checkpoint_name(k))
+        for k in entries.TRAINING_SEEDS
+    ]
+    assert [m.seed for m in manifests] == [1 + k for k in entries.TRAINING_SEEDS]
+    assert len({m.sha256 for m in manifests}) == len(manifests)
+    assert all(m.extra["partners"] == manifests[0].extra["partners"] for m in manifests)
+
+
+def test_resume_state_lives_outside_the_output_folder(smoke, monkeypatch):
+    out, _ = smoke
+    assert ref.work_dir(out).is_relative_to(ref.cache_dir())
+    assert not list(out.rglob("*.resume.pt*"))
+
+
+def test_paper_hspeed_entry_is_p1_and_p0_and_the_five_speed_variant_has_its_own_name():
+    paper, five = entries.ENTRIES["br-hspeed"], entries.ENTRIES["br-hspeed5"]
+    assert paper.label == "BR(H_speed)" and paper.speeds == (1.0, 0.0)
+    assert five.label == "BR(H_speed, 5 speeds)" and five.speeds == (0.0, 0.25, 0.5, 0.75, 1.0)
+    assert paper.partner_seeds == five.partner_seeds == (0,)
+
+
+def test_full_budget_changes_the_counter_circuit_recipe_only():
+    full = entries.BUDGETS["full"]
+    sp = ref._config("counter_circuit", full, "sp_steps")
+    assert (
+        sp.shaped_reward_fraction == 1.0 and sp.env_steps == full.recipe("counter_circuit").sp_steps
+    )
+    br = ref.best_response_config("counter_circuit", entries.ENTRIES["br8"], full, 2)
+    assert br.shaped_reward_fraction == 1.0 and br.seed == 3
+    plain = ref._config("cramped_room", full, "sp_steps")
+    assert plain.shaped_reward_fraction == 0.5 and plain.env_steps == 5_000_000
+
+
+def test_recipe_changes_are_written_into_the_manifest(tmp_path):
+    from dataclasses import replace
+
+    recipe = entries.Recipe(SMOKE.sp_steps, SMOKE.br_steps, (("ent_coef", 0.05),))
+    budget = replace(SMOKE, name="smoke-entropy", layouts=(("cramped_room", recipe),))
+    ref.train_self_play("cramped_room", [3], budget, tmp_path)
+    manifest = nets.read_manifest(tmp_path / "sp-s3.pt")
+    assert manifest.extra["recipe_changes"] == {"ent_coef": 0.05}
+    assert manifest.extra["config"]["ent_coef"] == 0.05
+
+
+def test_a_checkpoint_of_another_budget_is_retrained_not_kept(smoke, tmp_path):
+    from dataclasses import replace
+
+    out, _ = smoke
+    target = tmp_path / "cramped_room"
+    for name in ("br8.pt", "br8.json", "br8.csv"):
+        (target / name).parent.mkdir(parents=True, exist_ok=True)
+        (target / name).write_bytes((out / "cramped_room" / name).read_bytes())
+    longer = replace(SMOKE, name="smoke-longer", br_steps=2 * SMOKE.br_steps)
+    ref.train_reference(["cramped_room"], ["br8"], longer, tmp_path, training_seeds=[0])
+    manifest = nets.read_manifest(target / "br8.pt")
+    assert manifest.extra["budget"] == "smoke-longer" and manifest.steps == longer.br_steps
+
+
+def test_finished_population_agents_are_restored_from_the_cache(smoke, tmp_path, monkeypatch):
+    out, _ = smoke
+    first = nets.read_manifest(out / "cramped_room" / "population" / "sp-s0.pt")
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("trained again instead of restoring from the cache")
+
+    monkeypatch.setattr(ref, "train", no_training)
+    ref.train_self_play("cramped_room", list(range(8)), SMOKE, tmp_path)
+    assert nets.read_manifest(tmp_path / "sp-s0.pt").sha256 == first.sha256
+
+
+def test_plan_lists_runs_with_steps_and_marks_what_is_done(smoke, tmp_path):
+    out, _ = smoke
+    rows = ref.plan(["cramped_room"], ["br8"], SMOKE, out)
+    assert [r["run"] for r in rows] == ["self-play seeds 0-7"] + [
+        f"BR(8) seed {k}" for k in entries.TRAINING_SEEDS
+    ]
+    assert all(r["done"] and r["estimate_s"] == 0 for r in rows)
+    fresh = ref.plan(["cramped_room"], ["br8"], entries.BUDGETS["full"], tmp_path)
+    assert not any(r["done"] for r in fresh)
+    assert fresh[0]["env_steps"] == 8 * 5_000_000 and fresh[1]["env_steps"] == 10_000_000
+    assert fresh[0]["estimate_s"] == pytest.approx(8 * 5_000_000 / ref.POPULATION_STEPS_PER_S)
+
+
+def test_plan_command_prints_the_total_and_trains_nothing(tmp_path, capsys):
+    from ahtbench import cli
+
+    code = cli.main(
+        [
+            "train-reference",
+            "--plan",
+            "--budget",
+            "full",
+            "--entries",
+            "sp",
+            "--seeds",
+            "0",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    printed = capsys.readouterr().out
+    assert code == 0 and "2 of 2 runs to train: 5,000,000 env steps" in printed
+    assert not list(tmp_path.iterdir())
+
+
+def test_unknown_training_seed_is_one_line(tmp_path, capsys):
+    from ahtbench import cli
+
+    code = cli.main(["train-reference", "--seeds", "0,7", "--out", str(tmp_path)])
+    assert code == 2 and "training seeds must be among 0, 1, 2" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("key", ENTRIES)
@@ -68,7 +204,7 @@ def test_rerun_keeps_existing_checkpoints(smoke):
     out, _ = smoke
     path = out / "cramped_room" / "br8.pt"
     before = path.stat().st_mtime_ns
-    ref.train_reference(["cramped_room"], ["br8"], entries.BUDGETS["smoke"], out)
+    ref.train_reference(["cramped_room"], ["br8"], SMOKE, out)
     assert path.stat().st_mtime_ns == before
 
 
@@ -134,7 +270,9 @@ def test_workers_train_layouts_in_parallel_and_register_their_held_out_partners(
         workers=2,
         threads=1,
     )
-    assert [r["layout"] for r in rows] == layouts and seen == set(layouts)
+    per_layout = len(entries.TRAINING_SEEDS)
+    assert [r["layout"] for r in rows] == [lay for lay in layouts for _ in range(per_layout)]
+    assert seen == set(layouts)
     held = ref.read_index(index)
     for layout in layouts:
         assert (tmp_path / "out" / layout / "sp.pt").is_file()

@@ -1,4 +1,6 @@
-"""Reference entry BR(H_speed): one PPO checkpoint per layout, <layout>/br-hspeed.pt, made by
+"""Reference entry BR(H_speed), the seed paper's recipe: one PPO checkpoint per layout,
+<layout>/br-hspeed.pt: a best response to self-play agent 0 acting with probability p = 1 or
+p = 0, made by
 
     ahtbench train-reference --layouts <layout> --entries br-hspeed --budget standard
 

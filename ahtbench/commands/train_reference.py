@@ -10,13 +10,14 @@ from rich.progress import BarColumn, Progress, ProgressColumn, TextColumn, TimeR
 from rich.table import Table
 from rich.text import Text
 
+from ahtbench.backends import add_backend_arguments, backend_from_args
 from ahtbench.commands.train_partners import parse_layouts
 from ahtbench.errors import UserError
 from ahtbench.overcooked.layouts import LAYOUTS
 
 
 def register(subparsers) -> None:
-    from ahtbench.train.entries import BUDGETS, ENTRIES
+    from ahtbench.train.entries import BUDGETS, ENTRIES, TRAINING_SEEDS
 
     p = subparsers.add_parser(
         "train-reference",
@@ -42,8 +43,9 @@ def register(subparsers) -> None:
         "--budget",
         default="smoke",
         choices=list(BUDGETS),
-        help="env steps per agent: smoke (seconds, for CI), standard (the bundled "
-        "entries), full (default: smoke)",
+        help="env steps per agent: smoke (seconds, for CI), standard (about 20 min a layout), "
+        "full (trained to convergence, with per-layout recipes; about 80 min a layout); "
+        "see --plan (default: smoke)",
     )
     p.add_argument(
         "--out",
@@ -59,6 +61,18 @@ def register(subparsers) -> None:
         "in partners/self-play.json (maintainers: partners/self-play)",
     )
     p.add_argument(
+        "--seeds",
+        default=",".join(map(str, TRAINING_SEEDS)),
+        metavar="K,L",
+        help="training seeds of every entry (default: all three, "
+        f"{','.join(map(str, TRAINING_SEEDS))}); seed 0 is <key>.pt, the others <key>-seed<k>.pt",
+    )
+    p.add_argument(
+        "--plan",
+        action="store_true",
+        help="print what would be trained, its env steps and the estimated time, and exit",
+    )
+    p.add_argument(
         "--workers",
         type=int,
         default=1,
@@ -70,6 +84,7 @@ def register(subparsers) -> None:
         default=2,
         help="torch threads in all, shared by the workers (default: 2)",
     )
+    add_backend_arguments(p)
     p.set_defaults(run=run)
 
 
@@ -79,19 +94,48 @@ class _EnvStepsPerSecond(ProgressColumn):
         return Text(f"{rate:,.0f} env steps/s", style="progress.data.speed")
 
 
+def _seeds(text: str) -> list[int]:
+    from ahtbench.train.entries import TRAINING_SEEDS
+
+    try:
+        seeds = sorted({int(k) for k in text.replace(",", " ").split()})
+    except ValueError:
+        seeds = []
+    if not seeds or set(seeds) - set(TRAINING_SEEDS):
+        raise UserError(
+            f"training seeds must be among {', '.join(map(str, TRAINING_SEEDS))}; got {text!r}"
+        )
+    return seeds
+
+
 def run(args: argparse.Namespace) -> int:
     import torch
 
-    from ahtbench.train.entries import BUDGETS
-    from ahtbench.train.reference import train_reference
+    from ahtbench.train.entries import BUDGETS, ENTRIES
+    from ahtbench.train.reference import plan, train_reference
 
     keys = [k.strip() for k in args.entries.split(",") if k.strip()]
     if not keys:
         raise UserError("--entries is empty")
+    unknown = [k for k in keys if k not in ENTRIES]
+    if unknown:
+        raise UserError(f"unknown entry {unknown[0]!r}: choose from {', '.join(ENTRIES)}")
     if args.workers < 1 or args.threads < 1:
         raise UserError("--workers and --threads must be at least 1")
-    torch.set_num_threads(args.threads)
+    seeds = _seeds(args.seeds)
+    layouts = parse_layouts(
+        args.layouts,
+        why="best responses load their self-play partners from the partner registry, which covers",
+    )
     console = Console()
+    if args.plan:
+        _print_plan(
+            console,
+            plan(layouts, keys, BUDGETS[args.budget], args.out, args.held_out_partners, seeds),
+            args.budget,
+        )
+        return 0
+    torch.set_num_threads(args.threads)
     tasks: dict[str, int] = {}
     last_return: dict[str, str] = {}
     columns = (
@@ -121,24 +165,58 @@ def run(args: argparse.Namespace) -> int:
             bar.update(tasks[task], completed=row["env_steps"], ret=last_return.get(task, "-"))
 
         rows = train_reference(
-            parse_layouts(
-                args.layouts,
-                why="best responses load their self-play partners from the partner registry, "
-                "which covers",
-            ),
+            layouts,
             keys,
             BUDGETS[args.budget],
             args.out,
             held_out_dir=args.held_out_partners,
             progress=progress,
             workers=args.workers,
+            # with --backend ray: the threads (and reserved CPUs) of every task
             threads=max(1, args.threads // args.workers),
+            training_seeds=seeds,
+            backend=backend_from_args(args),
         )
     table = Table(title=f"reference entries ({args.budget} budget)")
-    for col in ("layout", "entry", "checkpoint", "env steps", "wall time"):
+    for col in ("layout", "entry", "seed", "checkpoint", "env steps", "wall time"):
         table.add_column(col)
     for r in rows:
         wall = f"{r['wall_time_s']:.0f} s" if r["wall_time_s"] is not None else "-"
-        table.add_row(r["layout"], r["label"], r["path"], f"{r['env_steps']:,}", wall)
+        table.add_row(
+            r["layout"],
+            r["label"],
+            str(r["training_seed"]),
+            r["path"],
+            f"{r['env_steps']:,}",
+            wall,
+        )
     console.print(table)
     return 0
+
+
+def _print_plan(console: Console, rows: list[dict], budget: str) -> None:
+    table = Table(title=f"train-reference plan ({budget} budget, estimates for 2 cores)")
+    for col in ("layout", "run", "env steps", "status", "estimate"):
+        table.add_column(col)
+    for r in rows:
+        status = "done" if r["done"] else "to train"
+        table.add_row(
+            r["layout"], r["run"], f"{r['env_steps']:,}", status, _duration(r["estimate_s"])
+        )
+    console.print(table)
+    todo = [r for r in rows if not r["done"]]
+    total_steps = sum(r["env_steps"] for r in todo)
+    total_s = sum(r["estimate_s"] for r in todo)
+    console.print(
+        f"{len(todo)} of {len(rows)} runs to train: {total_steps:,} env steps, "
+        f"about {_duration(total_s)} on 2 cores",
+        highlight=False,
+    )
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 60:
+        return f"{seconds:.0f} s"
+    if seconds < 3600:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"

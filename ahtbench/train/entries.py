@@ -11,18 +11,63 @@ from types import MappingProxyType
 HELD_OUT_SP_SEEDS = (1000, 1001)
 LOW_GAMMA_SEEDS = (100, 101, 102)
 LOW_GAMMAS = (0.9, 0.95, 0.97)
-SPEEDS = (0.0, 0.25, 0.5, 0.75, 1.0)
+# The seed paper's H_speed prior: the SP partner acts with probability p = 1 or p = 0.
+PAPER_SPEEDS = (1.0, 0.0)
+# Our wider variant, kept as its own entry (BR(H_speed, 5 speeds)).
+FIVE_SPEEDS = (0.0, 0.25, 0.5, 0.75, 1.0)
+# Every entry is trained three times. For SP, training seed k is self-play agent k of the
+# population; for a best response it is the PPO seed of its run (1 + k, so that seed 0 of
+# every entry keeps the seed the first bundled best responses used).
+TRAINING_SEEDS = (0, 1, 2)
+# Self-play return (mean of the last updates' finished episodes) that every self-play agent
+# must reach at the converged budget: Carroll et al.'s PPO self-play levels, rounded down.
+SELF_PLAY_THRESHOLDS = MappingProxyType(
+    {
+        "cramped_room": 220.0,
+        "asymmetric_advantages": 250.0,
+        "coordination_ring": 220.0,
+        "forced_coordination": 180.0,
+        "counter_circuit": 120.0,
+    }
+)
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """What one layout's agents train with under a budget.
+
+    Attributes:
+        sp_steps: environment steps per self-play agent.
+        br_steps: environment steps per best response.
+        changes: (PPOConfig field, value) pairs changed from the trainer's defaults (JaxMARL's
+            IPPO-FF), e.g. the shaping horizon or the entropy bonus; written into every
+            manifest. Pairs, not a dict, so that a budget pickles to worker processes.
+    """
+
+    sp_steps: int
+    br_steps: int
+    changes: tuple[tuple[str, object], ...] = ()
+
+    @property
+    def ppo(self) -> dict:
+        return dict(self.changes)
 
 
 @dataclass(frozen=True)
 class Budget:
-    """Environment steps per agent and the rollout size for one budget."""
+    """Environment steps per agent and the rollout size for one budget, with per-layout
+    recipe changes where the defaults do not train (see `recipe`)."""
 
     name: str
     sp_steps: int
     br_steps: int
     games: int = 64
     rollout_steps: int = 128
+    layouts: tuple[tuple[str, Recipe], ...] = ()
+    """(layout, Recipe) pairs replacing the budget's steps and PPO defaults on that layout"""
+
+    def recipe(self, layout: str) -> Recipe:
+        return dict(self.layouts).get(layout) or Recipe(self.sp_steps, self.br_steps)
 
 
 BUDGETS = MappingProxyType(
@@ -33,7 +78,21 @@ BUDGETS = MappingProxyType(
         # What is bundled, sized to train all six entries of one layout (37 self-play agents,
         # five best responses) in about 20 min on 2 cores: 40 and 128 updates of 64 x 128 steps.
         "standard": Budget("standard", sp_steps=40 * 64 * 128, br_steps=128 * 64 * 128),
-        "full": Budget("full", sp_steps=5_000_000, br_steps=10_000_000),
+        # Trained to convergence: JaxMARL's IPPO-FF budget (5M env steps, shaping annealed over
+        # the first half) reaches the self-play thresholds on four layouts in the learning curves
+        # of train-visible seeds. On counter_circuit the shaping anneals out before the first
+        # delivery (0.0 at 5M), so there it lasts the whole run (README: Reference entries).
+        "full": Budget(
+            "full",
+            sp_steps=5_000_000,
+            br_steps=10_000_000,
+            layouts=(
+                (
+                    "counter_circuit",
+                    Recipe(6_000_000, 10_000_000, (("shaped_reward_fraction", 1.0),)),
+                ),
+            ),
+        ),
     }
 )
 
@@ -41,7 +100,7 @@ BUDGETS = MappingProxyType(
 @dataclass(frozen=True)
 class Entry:
     """A reference entry: a best response to these train-visible self-play seeds (none: it is
-    the self-play agent of seed 0), acting at these speeds."""
+    the self-play agent of the training seed), acting at these speeds."""
 
     key: str
     label: str
@@ -52,6 +111,11 @@ class Entry:
     def is_best_response(self) -> bool:
         return bool(self.partner_seeds)
 
+    def checkpoint_name(self, training_seed: int) -> str:
+        """`<key>.pt` for training seed 0 (the one the leaderboard ranks), else
+        `<key>-seed<k>.pt`."""
+        return f"{self.key}.pt" if training_seed == 0 else f"{self.key}-seed{training_seed}.pt"
+
 
 ENTRIES = MappingProxyType(
     {
@@ -59,7 +123,8 @@ ENTRIES = MappingProxyType(
         "br8": Entry("br8", "BR(8)", tuple(range(8))),
         "br16": Entry("br16", "BR(16)", tuple(range(16))),
         "br32": Entry("br32", "BR(32)", tuple(range(32))),
-        "br-hspeed": Entry("br-hspeed", "BR(H_speed)", (0,), SPEEDS),
+        "br-hspeed": Entry("br-hspeed", "BR(H_speed)", (0,), PAPER_SPEEDS),
+        "br-hspeed5": Entry("br-hspeed5", "BR(H_speed, 5 speeds)", (0,), FIVE_SPEEDS),
         "br-hgamma": Entry("br-hgamma", "BR(H_gamma)", LOW_GAMMA_SEEDS),
     }
 )

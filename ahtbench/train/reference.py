@@ -1,19 +1,26 @@
 """The reference entries and how `ahtbench train-reference` rebuilds them.
 
-Entries (all trained by `ppo.train` with the default config):
-    sp          SP: one self-play agent (training seed 0).
+Entries (all trained by `ppo.train`; the budget's per-layout `Recipe` may change a few PPO
+fields, written into every manifest):
+    sp          SP: one self-play agent (training seed k is population agent k).
     br8/16/32   BR(N): best response to the self-play agents of training seeds 0..N-1.
-    br-hspeed   BR(H_speed): best response to self-play agent 0 slowed by a speed prior: in each
-                game it acts with probability p drawn from SPEEDS (the seed paper used p = 1 and
-                p = 0 from a single SP model; the intermediate speeds are ours).
+    br-hspeed   BR(H_speed), the seed paper's recipe: best response to self-play agent 0 acting
+                with probability p = 1 or p = 0 (PAPER_SPEEDS), drawn per game.
+    br-hspeed5  BR(H_speed, 5 speeds): the same with p in FIVE_SPEEDS (our variant).
     br-hgamma   BR(H_gamma): best response to self-play agents trained with low discount factors
                 LOW_GAMMAS (the time-discounting prior the seed paper left for future work).
+Every entry is trained for each of TRAINING_SEEDS over the same population; training seed 0 is
+`<key>.pt`, the others `<key>-seed<k>.pt`.
 
 Self-play agents are registered as train-visible partners (`sp-s<seed>/<layout>-v1`) and best
 responses load them through `partners.load_for_training`, the loader that refuses held-out ids.
 Held-out self-play partners are trained from seeds in HELD_OUT_SP_SEEDS, which no training
 population uses, and registered held out. The specs of all self-play partners are kept in
 `partners/self-play.json`, which `partners.py` reads.
+
+Long runs survive interruption: resume state lives outside the work tree (under
+`native.cache_dir()/train-reference`), and so does a copy of every finished population agent,
+whose weights the repository does not keep; a rerun of the same command continues exactly.
 """
 
 from __future__ import annotations
@@ -30,13 +37,16 @@ from pathlib import Path
 import torch
 
 from ahtbench import __version__, nets
+from ahtbench.backends import LOCAL, BackendChoice
 from ahtbench.errors import UserError
+from ahtbench.native import cache_dir
 from ahtbench.partners import REPO_ROOT, SELF_PLAY_INDEX, PartnerRegistry, spec_from_dict
 from ahtbench.train.entries import (
     ENTRIES,
     HELD_OUT_SP_SEEDS,
     LOW_GAMMA_SEEDS,
     LOW_GAMMAS,
+    TRAINING_SEEDS,
     Budget,
     Entry,
 )
@@ -120,6 +130,78 @@ def _save(
 POPULATION_GROUP = 8
 
 
+def work_dir(out_dir: Path) -> Path:
+    """Resume state of the runs writing into `out_dir`, kept outside the work tree."""
+    return cache_dir() / "train-reference" / _short_hash([str(Path(out_dir).resolve())])
+
+
+def _config(layout: str, budget: Budget, steps_of: str, **changes) -> PPOConfig:
+    """The PPO config of one run under `budget` on `layout`: its recipe's steps and changes."""
+    recipe = budget.recipe(layout)
+    fields = {
+        "layout": layout,
+        "env_steps": getattr(recipe, steps_of),
+        "games": budget.games,
+        "rollout_steps": budget.rollout_steps,
+        **dict(recipe.ppo),
+        **changes,
+    }
+    return PPOConfig(**fields)
+
+
+def _recipe_extra(layout: str, budget: Budget) -> dict:
+    return {"budget": budget.name, "recipe_changes": dict(budget.recipe(layout).ppo)}
+
+
+def _population_cache(config: PPOConfig, group: Sequence[int]) -> Path:
+    """Where finished agents of one population group are kept beside `out_dir` (their weights
+    are not in the repository): keyed by everything that decides their training."""
+    key = _short_hash([config_dict(config), list(group), [_gamma_of(s) for s in group]])
+    return cache_dir() / "train-reference" / "population" / config.layout / key
+
+
+def _copy_checkpoint(source: Path, target: Path) -> None:
+    import shutil
+
+    target.parent.mkdir(parents=True, exist_ok=True)
+    for suffix in (".json", ".csv", ".pt"):  # the weights last: a checkpoint counts once .pt is
+        tmp = target.with_suffix(suffix + ".tmp")
+        shutil.copyfile(source.with_suffix(suffix), tmp)
+        tmp.replace(target.with_suffix(suffix))
+
+
+def _trained_with(path: Path, config: PPOConfig, **extra) -> bool:
+    """Whether `path` is a finished checkpoint trained with exactly `config` and these manifest
+    `extra` values (a checkpoint of another budget or recipe is retrained, never kept under the
+    new one's name)."""
+    try:
+        manifest = nets.read_manifest(path)
+    except (nets.CheckpointError, OSError):
+        return False
+    recorded = manifest.extra
+    return recorded.get("config") == config_dict(config) and all(
+        recorded.get(k) == v for k, v in extra.items()
+    )
+
+
+def _is_complete(path: Path) -> bool:
+    """A checkpoint whose manifest exists and whose weights match its sha256."""
+    try:
+        nets.read_manifest(path)
+    except (nets.CheckpointError, OSError):
+        return False
+    return True
+
+
+def _member_config(config: PPOConfig, seed: int) -> PPOConfig:
+    """The config recorded for population agent `seed` (its own discount)."""
+    return replace(config, gamma=_gamma_of(seed))
+
+
+def _groups(seeds: Sequence[int]) -> list[list[int]]:
+    return [list(seeds[i : i + POPULATION_GROUP]) for i in range(0, len(seeds), POPULATION_GROUP)]
+
+
 def train_self_play(
     layout: str,
     seeds: Sequence[int],
@@ -129,7 +211,8 @@ def train_self_play(
     progress: Callable[[dict], None] | None = None,
 ) -> dict:
     """Train the missing self-play agents of `seeds` (in batched groups); returns their specs
-    (dicts for the self-play index) by partner id. Existing checkpoints are kept.
+    (dicts for the self-play index) by partner id. Existing checkpoints are kept, and agents
+    finished by an earlier run of the same recipe are restored from the cache.
 
     Args:
         progress: called after every update with a learning-curve row whose env_steps counts
@@ -141,17 +224,15 @@ def train_self_play(
             "held-out self-play partners"
         )
     paths = {s: out_dir / f"sp-s{s}.pt" for s in seeds}
-    missing = [s for s in seeds if not paths[s].is_file()]
-    config = PPOConfig(
-        layout=layout,
-        env_steps=budget.sp_steps,
-        games=budget.games,
-        rollout_steps=budget.rollout_steps,
-    )
+    config = _config(layout, budget, "sp_steps")
     done = 0  # env steps of the agents trained so far in this call, for `progress`
-    for group in [
-        missing[i : i + POPULATION_GROUP] for i in range(0, len(missing), POPULATION_GROUP)
-    ]:
+    missing = [s for s in seeds if not _trained_with(paths[s], _member_config(config, s))]
+    for group in _groups(missing):
+        cached = _population_cache(config, group)
+        if all(_is_complete(cached / f"sp-s{s}.pt") for s in group):
+            for s in group:
+                _copy_checkpoint(cached / f"sp-s{s}.pt", paths[s])
+            continue
         start = time.perf_counter()
 
         def report(row, group=group, done=done):
@@ -165,22 +246,23 @@ def train_self_play(
             seeds=group,
             on_update=report,
             # Named by the agents it trains, so a resume never mixes two populations.
-            resume_file=out_dir / f"population-{_short_hash(group)}.resume.pt",
+            resume_file=work_dir(out_dir) / f"population-{_short_hash(group)}.resume.pt",
         )
         seconds = time.perf_counter() - start
         done += result.env_steps * len(group)
         for i, s in enumerate(group):
             _save(
-                paths[s],
+                cached / f"sp-s{s}.pt",
                 result.net.member(i),
                 layout,
-                replace(config, gamma=_gamma_of(s)),
+                _member_config(config, s),
                 s,
                 result.env_steps,
                 seconds / len(group),
                 result.curve,
-                {"population": group, "budget": budget.name},
+                {"population": group, **_recipe_extra(layout, budget)},
             )
+            _copy_checkpoint(cached / f"sp-s{s}.pt", paths[s])
     specs = {}
     for s in seeds:
         manifest = nets.read_manifest(paths[s])
@@ -198,6 +280,16 @@ def train_self_play(
     return specs
 
 
+def best_response_config(
+    layout: str, entry: Entry, budget: Budget, training_seed: int
+) -> PPOConfig:
+    """The PPO config of `entry`'s best response of `training_seed` (PPO seed 1 + k); games are
+    a multiple of the partners, so that each plays an equal share."""
+    n = len(entry.partner_seeds)
+    games = max(budget.games, n) // n * n
+    return _config(layout, budget, "br_steps", games=games, seed=1 + training_seed)
+
+
 def train_best_response(
     layout: str,
     entry: Entry,
@@ -205,24 +297,21 @@ def train_best_response(
     path: Path,
     registry,
     progress: Callable[[dict], None] | None = None,
+    training_seed: int = 0,
 ) -> nets.Manifest:
     """Train one best-response entry against its partners, loaded by id through the training
-    loader (which refuses held-out partners)."""
+    loader (which refuses held-out partners). Its PPO seed is 1 + `training_seed`."""
     ids = [sp_partner_id(s, layout) for s in entry.partner_seeds]
     pool = PartnerPool(
         [registry.load_for_training(i).model for i in ids], layout, entry.speeds, ids
     )
-    games = max(budget.games, len(ids)) // len(ids) * len(ids)
-    config = PPOConfig(
-        layout=layout,
-        env_steps=budget.br_steps,
-        games=games,
-        rollout_steps=budget.rollout_steps,
-        seed=1,
-    )
+    config = best_response_config(layout, entry, budget, training_seed)
     start = time.perf_counter()
     result = train(
-        config, partners=pool, on_update=progress, resume_file=path.with_suffix(".resume.pt")
+        config,
+        partners=pool,
+        on_update=progress,
+        resume_file=work_dir(path.parent) / path.with_suffix(".resume.pt").name,
     )
     return _save(
         path,
@@ -236,11 +325,93 @@ def train_best_response(
         {
             "entry": entry.key,
             "label": entry.label,
+            "training_seed": training_seed,
             "partners": ids,
             "speeds": list(entry.speeds),
-            "budget": budget.name,
+            **_recipe_extra(layout, budget),
         },
     )
+
+
+# Training rates on the 2-core reference machine with --threads 2, for `plan`'s estimates:
+# populations from `ahtbench bench train --members 8 --threads 2 --steps 81920` (58.1k env
+# steps/s); best responses from the wall times in the manifests that `train-reference
+# --budget standard --entries br-hspeed` wrote (README: Reference entries).
+POPULATION_STEPS_PER_S = 58_000
+BEST_RESPONSE_STEPS_PER_S = 100_000
+
+
+def plan(
+    layouts: Sequence[str],
+    entry_keys: Sequence[str],
+    budget: Budget,
+    out_root: Path,
+    held_out_dir: Path | None = None,
+    training_seeds: Sequence[int] = TRAINING_SEEDS,
+) -> list[dict]:
+    """What `train_reference` would train, without training: one row per run (a population
+    group or a best response) with its env steps, whether it is already done, and an estimate
+    of its wall time on 2 cores at the rates above."""
+    rows = []
+    for layout in layouts:
+        recipe = budget.recipe(layout)
+        config = _config(layout, budget, "sp_steps")
+        out = out_root / layout
+        entries = [ENTRIES[k] for k in entry_keys]
+        populations = [("self-play", population_seeds(entries, training_seeds), out / "population")]
+        if held_out_dir is not None:
+            populations.append(
+                ("held-out self-play", list(HELD_OUT_SP_SEEDS), held_out_dir / layout)
+            )
+        for what, seeds, folder in populations:
+            for group in _groups(seeds):
+                done = all(
+                    _trained_with(folder / f"sp-s{s}.pt", _member_config(config, s)) for s in group
+                )
+                steps = recipe.sp_steps * len(group)
+                rows.append(
+                    _plan_row(
+                        layout,
+                        f"{what} seeds {_seed_span(group)}",
+                        steps,
+                        done,
+                        POPULATION_STEPS_PER_S,
+                    )
+                )
+        for entry in entries:
+            for k in training_seeds:
+                path = out / entry.checkpoint_name(k)
+                done = _entry_done(path, layout, entry, budget, k, out / "population")
+                if not entry.is_best_response:
+                    rows.append(_plan_row(layout, f"{entry.label} seed {k} (copy)", 0, done, 1))
+                    continue
+                rows.append(
+                    _plan_row(
+                        layout,
+                        f"{entry.label} seed {k}",
+                        recipe.br_steps,
+                        done,
+                        BEST_RESPONSE_STEPS_PER_S,
+                    )
+                )
+    return rows
+
+
+def _plan_row(layout: str, what: str, steps: int, done: bool, rate: float) -> dict:
+    return {
+        "layout": layout,
+        "run": what,
+        "env_steps": steps,
+        "done": done,
+        "estimate_s": 0.0 if done else steps / rate,
+    }
+
+
+def _seed_span(seeds: Sequence[int]) -> str:
+    seeds = list(seeds)
+    if seeds == list(range(seeds[0], seeds[-1] + 1)) and len(seeds) > 2:
+        return f"{seeds[0]}-{seeds[-1]}"
+    return ", ".join(map(str, seeds))
 
 
 def read_index(path: Path = SELF_PLAY_INDEX) -> dict[str, dict]:
@@ -264,6 +435,8 @@ def train_reference(
     progress: Callable[[str, int, dict], None] | None = None,
     workers: int = 1,
     threads: int | None = None,
+    training_seeds: Sequence[int] = TRAINING_SEEDS,
+    backend: BackendChoice = LOCAL,
 ) -> list[dict]:
     """Train what the entries need on each layout and write their checkpoints.
 
@@ -278,6 +451,10 @@ def train_reference(
         progress: called as progress(task, total_env_steps, curve_row) after every update.
         workers: layouts trained at once, each in its own process.
         threads: torch threads per worker process (default: leave torch's setting).
+        training_seeds: which of TRAINING_SEEDS to train every entry for.
+        backend: local (this process, or `workers` processes of one layout each) or ray (every
+            population group and best response one Ray task of `threads` CPUs; see
+            `ahtbench.backends.training`).
 
     Returns:
         one summary row per entry: layout, entry, label, path, env steps, wall time.
@@ -285,7 +462,31 @@ def train_reference(
     unknown = [k for k in entry_keys if k not in ENTRIES]
     if unknown:
         raise UserError(f"unknown entry {unknown[0]!r}: choose from {', '.join(ENTRIES)}")
-    jobs = [(layout, tuple(entry_keys), budget, out_root, held_out_dir) for layout in layouts]
+    if not training_seeds or set(training_seeds) - set(TRAINING_SEEDS):
+        raise UserError(
+            f"training seeds must be among {', '.join(map(str, TRAINING_SEEDS))}; "
+            f"got {', '.join(map(str, training_seeds)) or 'none'}"
+        )
+    if not backend.is_local:
+        from ahtbench.backends.training import train_reference_on_ray
+
+        return train_reference_on_ray(
+            backend,
+            layouts,
+            entry_keys,
+            budget,
+            out_root,
+            held_out_dir,
+            index_path,
+            progress,
+            workers,
+            threads or torch.get_num_threads(),
+            training_seeds,
+        )
+    jobs = [
+        (layout, tuple(entry_keys), budget, out_root, held_out_dir, tuple(training_seeds))
+        for layout in layouts
+    ]
     rows: dict[str, list[dict]] = {}
 
     def finish(layout: str, layout_rows: list[dict], held: dict) -> None:
@@ -336,49 +537,55 @@ def _train_layout(
     budget: Budget,
     out_root: Path,
     held_out_dir: Path | None,
+    training_seeds: Sequence[int],
     progress: Callable[[str, int, dict], None] | None,
 ) -> tuple[list[dict], dict]:
     """One layout's entries (and held-out partners): (summary rows, held-out specs by id)."""
     rows = []
     out = out_root / layout
+    recipe = budget.recipe(layout)
     entries = [ENTRIES[k] for k in entry_keys]
-    seeds = sorted({s for e in entries for s in (e.partner_seeds or (0,))})
+    seeds = population_seeds(entries, training_seeds)
     task = f"{layout}: self-play population ({len(seeds)} agents)"
     specs = train_self_play(
         layout,
         seeds,
         budget,
         out / "population",
-        progress=_bind(progress, task, budget.sp_steps * len(seeds)),
+        progress=_bind(progress, task, recipe.sp_steps * len(seeds)),
     )
     registry = PartnerRegistry()
     for d in specs.values():
         registry.register(spec_from_dict(d))
     for entry in entries:
-        path = out / f"{entry.key}.pt"
-        if not path.is_file():
-            if entry.is_best_response:
-                train_best_response(
-                    layout,
-                    entry,
-                    budget,
-                    path,
-                    registry,
-                    _bind(progress, f"{layout}: {entry.label}", budget.br_steps),
-                )
-            else:
-                _copy_self_play_entry(out / "population" / "sp-s0.pt", path, entry)
-        manifest = nets.read_manifest(path)
-        rows.append(
-            {
-                "layout": layout,
-                "entry": entry.key,
-                "label": entry.label,
-                "path": _relative(path),
-                "env_steps": manifest.steps,
-                "wall_time_s": manifest.extra.get("wall_time_s"),
-            }
-        )
+        for k in training_seeds:
+            path = out / entry.checkpoint_name(k)
+            if not _entry_done(path, layout, entry, budget, k, out / "population"):
+                if entry.is_best_response:
+                    label = entry.label if k == 0 else f"{entry.label} seed {k}"
+                    train_best_response(
+                        layout,
+                        entry,
+                        budget,
+                        path,
+                        registry,
+                        _bind(progress, f"{layout}: {label}", recipe.br_steps),
+                        training_seed=k,
+                    )
+                else:
+                    _copy_self_play_entry(out / "population" / f"sp-s{k}.pt", path, entry, k)
+            manifest = nets.read_manifest(path)
+            rows.append(
+                {
+                    "layout": layout,
+                    "entry": entry.key,
+                    "label": entry.label,
+                    "training_seed": k,
+                    "path": _relative(path),
+                    "env_steps": manifest.steps,
+                    "wall_time_s": manifest.extra.get("wall_time_s"),
+                }
+            )
     held = {}
     if held_out_dir is not None:
         held = train_self_play(
@@ -388,14 +595,39 @@ def _train_layout(
             held_out_dir / layout,
             held_out=True,
             progress=_bind(
-                progress, f"{layout}: held-out self-play", budget.sp_steps * len(HELD_OUT_SP_SEEDS)
+                progress, f"{layout}: held-out self-play", recipe.sp_steps * len(HELD_OUT_SP_SEEDS)
             ),
         )
     return rows, held
 
 
-def _copy_self_play_entry(source: Path, path: Path, entry: Entry) -> None:
-    """The SP entry is self-play agent 0, saved again under the entry's name."""
+def _entry_done(
+    path: Path, layout: str, entry: Entry, budget: Budget, k: int, population: Path
+) -> bool:
+    if entry.is_best_response:
+        return _trained_with(
+            path,
+            best_response_config(layout, entry, budget, k),
+            partners=[sp_partner_id(s, layout) for s in entry.partner_seeds],
+            speeds=list(entry.speeds),
+        )
+    try:  # SP: a copy of population agent k as it is now
+        source = nets.read_manifest(population / f"sp-s{k}.pt")
+        return nets.read_manifest(path).extra.get("source_sha256") == source.sha256
+    except (nets.CheckpointError, OSError):
+        return False
+
+
+def population_seeds(entries: Sequence[Entry], training_seeds: Sequence[int]) -> list[int]:
+    """The self-play seeds that `entries` need: their partners, and SP's training seeds."""
+    needed = set()
+    for e in entries:
+        needed |= set(e.partner_seeds) if e.is_best_response else set(training_seeds)
+    return sorted(needed)
+
+
+def _copy_self_play_entry(source: Path, path: Path, entry: Entry, training_seed: int) -> None:
+    """SP of training seed k is self-play agent k, saved again under the entry's name."""
     model, manifest = nets.load_policy(source)
     nets.save_policy(
         path,
@@ -408,7 +640,9 @@ def _copy_self_play_entry(source: Path, path: Path, entry: Entry) -> None:
             **manifest.extra,
             "entry": entry.key,
             "label": entry.label,
+            "training_seed": training_seed,
             "copied_from": _relative(source),
+            "source_sha256": manifest.sha256,
         },
     )
     save_curve(path.with_suffix(".csv"), _read_curve(source.with_suffix(".csv")))
