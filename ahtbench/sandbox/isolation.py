@@ -79,6 +79,14 @@ def resolve(requested: str) -> tuple[str, str | None]:
     return requested, None
 
 
+def native_cache() -> Path:
+    """Where ahtbench keeps its compiled C paths (`ahtbench.native`)."""
+    from ahtbench import native
+
+    # cache_dir is public in newer ahtbench.native; _cache_dir before
+    return (getattr(native, "cache_dir", None) or native._cache_dir)()
+
+
 def _namespace_options() -> list[str]:
     return [
         "--unshare-all",  # network, PID, IPC, UTS, user and cgroup namespaces
@@ -101,9 +109,7 @@ def readable_paths(package_root: Path, submission_folder: Path, declared: tuple[
     }
     paths = {"/usr", *python, str(package_root / "ahtbench"), str(submission_folder)}
     paths.update(str(p) for p in declared)
-    from ahtbench.native import cache_dir  # ahtbench's compiled C paths, read-only
-
-    paths.add(str(cache_dir()))
+    paths.add(str(native_cache()))  # ahtbench's compiled C paths, read-only
     real = {os.path.realpath(p) for p in paths if p} | {os.path.abspath(p) for p in paths if p}
     existing = sorted((p for p in real if os.path.exists(p)), key=lambda p: (p.count(os.sep), p))
     kept: list[str] = []

@@ -104,11 +104,9 @@ class Sandbox:
         fds = [to_child_r, from_child_w, self._mem_fd]
         info_r = None
         if self.isolation == "bwrap":
-            from ahtbench.native import cache_dir
-
             info_r, info_w = os.pipe()
             fds.append(info_w)
-            env["AHTBENCH_CACHE"] = str(cache_dir())
+            env["AHTBENCH_CACHE"] = str(isolation.native_cache())
             prefix = isolation.bwrap_prefix(
                 package_root,
                 self.submission.path.parent,
