@@ -1,0 +1,416 @@
+"""`train-reference` on Ray: population groups and best responses as Ray tasks.
+
+The driver plans what the local command would train (`ahtbench.train.reference`) and submits
+one Ray task per self-play population group (of every layout, and of the held-out partners)
+and, once a layout's population is in, one per best response; each task reserves the CPUs of
+its torch threads. A task trains in a scratch directory on its node, with the same functions
+and the same thread count as the local command, so its checkpoints have the same bytes; what
+it writes comes back to the driver, which alone writes `--out` (so no shared filesystem is
+assumed). A best response gets its partners' checkpoints through the object store.
+
+Resume state survives the loss of a node: a task sends every resume file that `ppo.train`
+writes to a relay actor on the driver's node, and the driver keeps it where the local command
+keeps it (`reference.work_dir`). When Ray retries a task whose node died, the new attempt
+starts from the relay's latest copy; a rerun after the driver itself died starts from the files
+the driver kept. Progress rows travel through the same relay.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, wait
+from dataclasses import dataclass
+from pathlib import Path
+
+from ahtbench.backends import BackendChoice, open_backend
+from ahtbench.backends.ray_cluster import import_ray
+
+CHECKPOINT_SUFFIXES = (".json", ".csv", ".pt")  # the weights last: a checkpoint counts once .pt is
+PROGRESS_EVERY_S = 0.5
+
+
+class TrainingRelay:
+    """A Ray actor on the driver's node: the latest resume file of every run, and progress."""
+
+    def __init__(self, resume: dict[str, bytes]) -> None:
+        self._resume = dict(resume)
+        self._fresh: dict[str, bytes | None] = {}
+        self._progress: list[tuple] = []
+
+    def save_resume(self, key: str, data: bytes | None) -> None:
+        if data is None:
+            self._resume.pop(key, None)
+        else:
+            self._resume[key] = data
+        self._fresh[key] = data
+
+    def resume(self, key: str) -> bytes | None:
+        return self._resume.get(key)
+
+    def report(self, task: str, total: int, row: dict) -> None:
+        self._progress.append((task, total, row))
+
+    def drain(self) -> tuple[dict[str, bytes | None], list[tuple]]:
+        """Resume files changed since the last drain (None: removed), and progress rows."""
+        fresh, rows = self._fresh, self._progress
+        self._fresh, self._progress = {}, []
+        return fresh, rows
+
+
+@dataclass(frozen=True)
+class _Run:
+    """One Ray task's work: a population group or one best response."""
+
+    key: str  # names its resume file in the relay, unique in the command
+    layout: str
+    label: str
+    total_steps: int
+    target: Path  # the driver's checkpoint (for a group: its folder)
+    resume_file: Path  # where the local command keeps this run's resume state
+    seeds: tuple[int, ...] = ()  # a population group's seeds
+    held_out: bool = False
+    entry: str = ""  # a best response's entry key
+    training_seed: int = 0
+
+
+def _relay_reporter(relay, key: str, resume_file: Path, label: str, total: int) -> Callable:
+    """An on_update callback that forwards new resume files and (throttled) progress rows."""
+    seen = {"mtime": None, "sent": 0.0}
+
+    def on_update(row: dict) -> None:
+        try:
+            mtime = resume_file.stat().st_mtime_ns
+        except FileNotFoundError:
+            mtime = None
+        if mtime is not None and mtime != seen["mtime"]:
+            seen["mtime"] = mtime
+            relay.save_resume.remote(key, resume_file.read_bytes())
+        now = time.monotonic()
+        if now - seen["sent"] >= PROGRESS_EVERY_S:
+            seen["sent"] = now
+            relay.report.remote(label, total, row)
+
+    return on_update
+
+
+def _start_from_relay(relay, key: str, resume_file: Path) -> None:
+    ray = import_ray()
+    data = ray.get(relay.resume.remote(key))
+    if data is not None:
+        resume_file.parent.mkdir(parents=True, exist_ok=True)
+        resume_file.write_bytes(data)
+
+
+def _files_of(folder: Path, stems: Sequence[str]) -> dict[str, bytes]:
+    return {
+        f"{stem}{suffix}": (folder / f"{stem}{suffix}").read_bytes()
+        for stem in stems
+        for suffix in CHECKPOINT_SUFFIXES
+    }
+
+
+def train_group_task(
+    layout: str, seeds: tuple[int, ...], budget, held_out: bool, threads: int, relay, key: str
+) -> dict[str, bytes]:
+    """A Ray task: train one self-play population group; returns its checkpoint files."""
+    import torch
+
+    from ahtbench.train import reference
+
+    torch.set_num_threads(threads)
+    scratch = Path(tempfile.mkdtemp(prefix="ahtbench-population-"))
+    try:
+        out = scratch / "population"
+        name = f"population-{reference._short_hash(seeds)}.resume.pt"  # as train_self_play's
+        resume_file = reference.work_dir(out) / name
+        _start_from_relay(relay, key, resume_file)
+        total = budget.recipe(layout).sp_steps * len(seeds)
+        reference.train_self_play(
+            layout,
+            list(seeds),
+            budget,
+            out,
+            held_out=held_out,
+            progress=_relay_reporter(relay, key, resume_file, key, total),
+        )
+        return _files_of(out, [f"sp-s{s}" for s in seeds])
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+        shutil.rmtree(reference.work_dir(scratch / "population"), ignore_errors=True)
+
+
+def train_best_response_task(
+    layout: str,
+    entry_key: str,
+    budget,
+    training_seed: int,
+    threads: int,
+    population: dict[str, bytes],
+    relay,
+    key: str,
+    label: str,
+) -> dict[str, bytes]:
+    """A Ray task: train one best response against the shipped population checkpoints;
+    returns its checkpoint files."""
+    import torch
+
+    from ahtbench.partners import PartnerRegistry, spec_from_dict
+    from ahtbench.train import reference
+    from ahtbench.train.entries import ENTRIES
+
+    torch.set_num_threads(threads)
+    entry = ENTRIES[entry_key]
+    scratch = Path(tempfile.mkdtemp(prefix="ahtbench-best-response-"))
+    try:
+        pop = scratch / "population"
+        pop.mkdir()
+        for s in entry.partner_seeds:
+            for suffix in (".json", ".pt"):
+                (pop / f"sp-s{s}{suffix}").write_bytes(population[f"sp-s{s}{suffix}"])
+        # All partners are present, so this only reads their manifests into specs.
+        specs = reference.train_self_play(layout, list(entry.partner_seeds), budget, pop)
+        registry = PartnerRegistry()
+        for d in specs.values():
+            registry.register(spec_from_dict(d))
+        path = scratch / entry.checkpoint_name(training_seed)
+        resume_file = reference.work_dir(path.parent) / path.with_suffix(".resume.pt").name
+        _start_from_relay(relay, key, resume_file)
+        total = budget.recipe(layout).br_steps
+        reference.train_best_response(
+            layout,
+            entry,
+            budget,
+            path,
+            registry,
+            _relay_reporter(relay, key, resume_file, label, total),
+            training_seed=training_seed,
+        )
+        return _files_of(scratch, [path.stem])
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+        shutil.rmtree(reference.work_dir(scratch), ignore_errors=True)
+
+
+def _write_checkpoints(files: dict[str, bytes], folder: Path) -> None:
+    """Write returned checkpoint files, each atomically and every .pt after its manifest."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for name in sorted(files, key=lambda n: n.endswith(".pt")):
+        tmp = folder / (name + ".tmp")
+        tmp.write_bytes(files[name])
+        tmp.replace(folder / name)
+
+
+def train_reference_on_ray(
+    choice: BackendChoice,
+    layouts: Sequence[str],
+    entry_keys: Sequence[str],
+    budget,
+    out_root: Path,
+    held_out_dir: Path | None,
+    index_path: Path,
+    progress: Callable[[str, int, dict], None] | None,
+    workers: int,
+    threads: int,
+    training_seeds: Sequence[int],
+) -> list[dict]:
+    """`reference.train_reference` with its runs as Ray tasks of `threads` CPUs each (see the
+    module docstring); same arguments, same files, same summary rows."""
+    from ahtbench.train import reference
+    from ahtbench.train.entries import ENTRIES, HELD_OUT_SP_SEEDS
+
+    ray = import_ray()
+    entries = [ENTRIES[k] for k in entry_keys]
+    groups: dict[str, list[_Run]] = {layout: [] for layout in layouts}
+    held_groups: list[_Run] = []
+    for layout in layouts:
+        config = reference._config(layout, budget, "sp_steps")
+        steps = budget.recipe(layout).sp_steps
+        populations = [(reference.population_seeds(entries, training_seeds), False)]
+        if held_out_dir is not None:
+            populations.append((list(HELD_OUT_SP_SEEDS), True))
+        for seeds, held in populations:
+            folder = (held_out_dir / layout) if held else (out_root / layout / "population")
+            missing = [
+                s
+                for s in seeds
+                if not reference._trained_with(
+                    folder / f"sp-s{s}.pt", reference._member_config(config, s)
+                )
+            ]
+            for group in reference._groups(missing):
+                cached = reference._population_cache(config, group)
+                if all(reference._is_complete(cached / f"sp-s{s}.pt") for s in group):
+                    reference.train_self_play(layout, group, budget, folder, held_out=held)
+                    continue  # restored from this machine's cache, as the local command does
+                what = "held-out self-play" if held else "self-play"
+                run = _Run(
+                    key=f"{layout}: {what} seeds {reference._seed_span(group)}",
+                    layout=layout,
+                    label="",
+                    total_steps=steps * len(group),
+                    target=folder,
+                    resume_file=reference.work_dir(folder)
+                    / f"population-{reference._short_hash(group)}.resume.pt",
+                    seeds=tuple(group),
+                    held_out=held,
+                )
+                (held_groups if held else groups[layout]).append(run)
+
+    with open_backend(choice, workers) as backend:
+        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+        runs_so_far = [r for layout in layouts for r in groups[layout]] + held_groups
+        relay = (
+            ray.remote(TrainingRelay)
+            .options(
+                num_cpus=0,
+                scheduling_strategy=NodeAffinitySchedulingStrategy(
+                    backend.driver_node_id, soft=False
+                ),
+            )
+            .remote({r.key: r.resume_file.read_bytes() for r in _resumable(runs_so_far)})
+        )
+        pending: dict[Future, _Run] = {}
+        known: dict[str, _Run] = {r.key: r for r in runs_so_far}
+
+        def submit_group(run: _Run) -> None:
+            future = backend.submit(
+                train_group_task,
+                run.layout,
+                run.seeds,
+                budget,
+                run.held_out,
+                threads,
+                relay,
+                run.key,
+                cpus=threads,
+            )
+            pending[future] = run
+
+        def submit_best_responses(layout: str) -> None:
+            out = out_root / layout
+            population = backend.share(
+                _files_of(
+                    out / "population",
+                    [f"sp-s{s}" for s in reference.population_seeds(entries, training_seeds)],
+                )
+            )
+            for entry in entries:
+                for k in training_seeds:
+                    path = out / entry.checkpoint_name(k)
+                    if reference._entry_done(path, layout, entry, budget, k, out / "population"):
+                        continue
+                    if not entry.is_best_response:
+                        reference._copy_self_play_entry(
+                            out / "population" / f"sp-s{k}.pt", path, entry, k
+                        )
+                        continue
+                    label = entry.label if k == 0 else f"{entry.label} seed {k}"
+                    run = _Run(
+                        key=f"{layout}: {label}",
+                        layout=layout,
+                        label=label,
+                        total_steps=budget.recipe(layout).br_steps,
+                        target=path,
+                        resume_file=reference.work_dir(path.parent)
+                        / path.with_suffix(".resume.pt").name,
+                        entry=entry.key,
+                        training_seed=k,
+                    )
+                    known[run.key] = run
+                    if run.resume_file.is_file():
+                        ray.get(relay.save_resume.remote(run.key, run.resume_file.read_bytes()))
+                    future = backend.submit(
+                        train_best_response_task,
+                        layout,
+                        entry.key,
+                        budget,
+                        k,
+                        threads,
+                        population,
+                        relay,
+                        run.key,
+                        f"{layout}: {label}",
+                        cpus=threads,
+                    )
+                    pending[future] = run
+
+        for run in runs_so_far:
+            submit_group(run)
+        waiting = {layout: len(groups[layout]) for layout in layouts}
+        for layout in layouts:
+            if not waiting[layout]:
+                submit_best_responses(layout)
+        while pending:
+            done, _ = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED)
+            _relay_to_driver(ray.get(relay.drain.remote()), known, progress)
+            for future in done:
+                run = pending.pop(future)
+                files = future.result()  # a failed run fails the command; finished ones stay
+                if run.seeds:
+                    _write_checkpoints(files, run.target)
+                    config = reference._config(run.layout, budget, "sp_steps")
+                    cached = reference._population_cache(config, list(run.seeds))
+                    _write_checkpoints(files, cached)  # as the local command keeps them
+                else:
+                    _write_checkpoints(files, run.target.parent)
+                run.resume_file.unlink(missing_ok=True)
+                if run.seeds and not run.held_out:
+                    waiting[run.layout] -= 1
+                    if waiting[run.layout] == 0:
+                        submit_best_responses(run.layout)
+
+    if held_out_dir is not None:
+        held = {}
+        for layout in layouts:  # every agent is in place: this only reads their manifests
+            held |= reference.train_self_play(
+                layout, HELD_OUT_SP_SEEDS, budget, held_out_dir / layout, held_out=True
+            )
+        reference.write_index({**reference.read_index(index_path), **held}, index_path)
+    return [
+        _summary_row(reference, layout, entry, k, out_root / layout / entry.checkpoint_name(k))
+        for layout in layouts
+        for entry in entries
+        for k in training_seeds
+    ]
+
+
+def _resumable(runs: Sequence[_Run]) -> list[_Run]:
+    return [r for r in runs if r.resume_file.is_file()]
+
+
+def _relay_to_driver(drained, known: dict[str, _Run], progress) -> None:
+    """Keep fresh resume files where the local command keeps them; pass progress on."""
+    fresh, rows = drained
+    for key, data in fresh.items():
+        run = known.get(key)
+        if run is None:
+            continue
+        if data is None:
+            run.resume_file.unlink(missing_ok=True)
+        else:
+            run.resume_file.parent.mkdir(parents=True, exist_ok=True)
+            tmp = run.resume_file.with_suffix(".tmp")
+            tmp.write_bytes(data)
+            tmp.replace(run.resume_file)
+    if progress is not None:
+        for task, total, row in rows:
+            progress(task, total, row)
+
+
+def _summary_row(reference, layout: str, entry, k: int, path: Path) -> dict:
+    from ahtbench import nets
+
+    manifest = nets.read_manifest(path)
+    return {
+        "layout": layout,
+        "entry": entry.key,
+        "label": entry.label,
+        "training_seed": k,
+        "path": reference._relative(path),
+        "env_steps": manifest.steps,
+        "wall_time_s": manifest.extra.get("wall_time_s"),
+    }
