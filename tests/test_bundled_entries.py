@@ -51,3 +51,33 @@ def test_bundled_files_leave_no_resume_state_behind():
     leftovers = [str(p) for p in Path(REFERENCE).rglob("*.resume.pt*")]
     leftovers += [str(p) for p in (partners.REPO_ROOT / "partners").rglob("*.resume.pt*")]
     assert not leftovers
+
+
+def _population_manifests(layout: str) -> list[dict]:
+    import json
+
+    folder = REFERENCE / layout / "population"
+    return [json.loads(p.read_text()) for p in sorted(folder.glob("sp-s*.json"))]
+
+
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_converged_self_play_agents_meet_their_threshold_or_are_reported_as_misses(layout):
+    import re
+
+    from ahtbench.train.entries import SELF_PLAY_THRESHOLDS
+
+    converged = [m for m in _population_manifests(layout) if m["extra"]["budget"] == "full"]
+    if not converged:
+        pytest.skip(f"no --budget full population is bundled for {layout} yet")
+    readme = (partners.REPO_ROOT / "README.md").read_text()
+    block = re.search(
+        r"<!-- self-play-misses:start -->(.*?)<!-- self-play-misses:end -->", readme, re.S
+    )
+    misses = block.group(1) if block else ""
+    for m in converged:
+        value = m["extra"]["self_play_return"]
+        if value < SELF_PLAY_THRESHOLDS[layout]:
+            assert f"sp-s{m['seed']}/{layout}" in misses, (
+                f"sp-s{m['seed']} on {layout} returns {value} with itself, under the threshold "
+                f"{SELF_PLAY_THRESHOLDS[layout]}: report it between the self-play-misses markers"
+            )

@@ -278,3 +278,24 @@ def test_workers_train_layouts_in_parallel_and_register_their_held_out_partners(
         assert (tmp_path / "out" / layout / "sp.pt").is_file()
         for seed in entries.HELD_OUT_SP_SEEDS:
             assert held[ref.sp_partner_id(seed, layout)]["split"] == "held-out"
+
+
+def test_every_self_play_agent_records_its_return_with_itself(smoke):
+    out, _ = smoke
+    for path in (out / "cramped_room" / "population").glob("sp-s*.pt"):
+        extra = nets.read_manifest(path).extra
+        assert extra["self_play_eval"]["games"] == ref.SELF_PLAY_EVAL_GAMES
+        assert extra["self_play_return"] >= 0
+    sp = nets.read_manifest(out / "cramped_room" / "sp.pt").extra
+    population = nets.read_manifest(out / "cramped_room" / "population" / "sp-s0.pt").extra
+    assert sp["self_play_return"] == population["self_play_return"]
+
+
+def test_measured_self_play_return_is_kept_and_the_weights_untouched(smoke, tmp_path):
+    out, _ = smoke
+    for suffix in (".pt", ".json"):
+        source = out / "cramped_room" / "population" / f"sp-s1{suffix}"
+        (tmp_path / f"a{suffix}").write_bytes(source.read_bytes())
+    before = nets.read_manifest(tmp_path / "a.pt")
+    assert ref.measure_self_play(tmp_path / "a.pt") == before.extra["self_play_return"]
+    assert nets.read_manifest(tmp_path / "a.pt").sha256 == before.sha256

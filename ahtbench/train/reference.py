@@ -193,6 +193,38 @@ def _is_complete(path: Path) -> bool:
     return True
 
 
+# Each self-play agent's return with itself, measured once after training on games no trainer
+# saw (the learning curve of a batched population is the mean over its members) and written
+# into its manifest as `self_play_return`; SELF_PLAY_THRESHOLDS gate the converged budget.
+SELF_PLAY_EVAL_GAMES = 100
+SELF_PLAY_EVAL_SEED = 7_777
+
+
+def measure_self_play(path: Path) -> float:
+    """The mean sparse return of checkpoint `path` playing with itself over
+    SELF_PLAY_EVAL_GAMES games, recorded in its manifest (measured once; the weights and their
+    sha256 are unchanged)."""
+    from dataclasses import replace as replace_manifest
+
+    import numpy as np
+
+    from ahtbench.rollout import play
+
+    manifest = nets.read_manifest(path)
+    if "self_play_return" in manifest.extra:
+        return float(manifest.extra["self_play_return"])
+    agent = nets.PolicyAgent.from_checkpoint(path)
+    episodes = play(manifest.layout, agent, agent, SELF_PLAY_EVAL_GAMES, seed=SELF_PLAY_EVAL_SEED)
+    value = round(float(np.mean(episodes.returns)), 2)
+    extra = {
+        **manifest.extra,
+        "self_play_return": value,
+        "self_play_eval": {"games": SELF_PLAY_EVAL_GAMES, "seed": SELF_PLAY_EVAL_SEED},
+    }
+    nets.manifest_path(path).write_text(replace_manifest(manifest, extra=extra).to_json())
+    return value
+
+
 def _member_config(config: PPOConfig, seed: int) -> PPOConfig:
     """The config recorded for population agent `seed` (its own discount)."""
     return replace(config, gamma=_gamma_of(seed))
@@ -265,6 +297,7 @@ def train_self_play(
             _copy_checkpoint(cached / f"sp-s{s}.pt", paths[s])
     specs = {}
     for s in seeds:
+        measure_self_play(paths[s])
         manifest = nets.read_manifest(paths[s])
         specs[sp_partner_id(s, layout)] = {
             "id": sp_partner_id(s, layout),
