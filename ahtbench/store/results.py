@@ -40,6 +40,9 @@ if TYPE_CHECKING:
     import pandas as pd
 
 
+SQLITE_HEADER = b"SQLite format 3\x00"
+
+
 def _guarded(method):
     """Report SQLite failures inside `method` as one-line StoreErrors naming the file."""
 
@@ -96,6 +99,14 @@ class Store:
             return
         retry_busy(lambda: self.db.execute("PRAGMA journal_mode = WAL").fetchone(), deadline)
         self.db.execute("PRAGMA synchronous = FULL")
+        # A damaged file is reported before anything is written to it (about 15 ms per MB).
+        problem = retry_busy(lambda: self.db.execute("PRAGMA quick_check(1)").fetchone(), deadline)
+        if problem[0] != "ok":
+            raise StoreError(
+                f"results file {self.path} is damaged ({problem[0]}); it was left as it is: "
+                f"restore it from a copy, see `ahtbench store check --db {self.path}`, or pass "
+                "another --db"
+            )
         retry_busy(lambda: migrate(self.db, self.path), deadline)
 
     def close(self) -> None:
@@ -133,8 +144,15 @@ class Store:
         would go on writing to the unlinked file, and the runs would be lost unseen)."""
         try:
             same = self._file_identity() == self._identity
+            with open(self.path, "rb") as f:
+                header = f.read(len(SQLITE_HEADER))
         except FileNotFoundError:
             same = False
+        if same and header != SQLITE_HEADER:
+            raise StoreError(
+                f"results file {self.path} was overwritten while ahtbench was using it (it is no "
+                "longer an SQLite database); nothing more was written; restore it from a copy"
+            )
         if not same:
             raise StoreError(
                 f"results file {self.path} was deleted or replaced (or its directory removed) "
