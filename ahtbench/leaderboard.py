@@ -12,13 +12,19 @@ What is shown:
   ``agents/reference/<key>.py`` under their labels (``SP``, ``BR(8)``, ...). They are ranked like
   any other submission and marked as references.
 * **Normalizers** are the submissions stored with ``is_reference`` (the built-in scripted chef,
-  and anything evaluated with ``--reference``). They set each task's reference return (the best
-  mean return any of them reached with the partner on the layout, seats weighted equally, both
-  seats needed: the evaluator's rule) and are not ranked.
-* **Statistics** are the evaluator's: per submission, one stratified bootstrap over its (partner,
-  layout, seat) cells with ``BOOTSTRAP_REPS`` resamples and ``random_state=STATS_SEED``, so a
-  submission evaluated once has exactly the numbers its evaluation summary printed. Every
-  finished episode in the store counts (a cell evaluated twice pools both runs).
+  and anything evaluated with ``--reference``) except the floor. They set each task's reference
+  return `R_ref` (the best mean return any of them reached with the partner on the layout,
+  seats weighted equally, both seats needed: the evaluator's rule) and are not ranked.
+* **Floor rows** are the floor reference (``reference:floor``, the always-stay agent, whose
+  returns are each task's `R_floor`) and the random example agent
+  (``agents/examples/random_agent.py``). They are ranked like submissions and marked ``floor``,
+  so a reader sees where doing nothing lands.
+* **Statistics** are the evaluator's (`stats.aggregate`): per submission, the two-level
+  bootstrap (partners within each layout and category, then episodes) or, with
+  ``ci="episodes"``, the episode bootstrap, over its (partner, layout, seat) cells with
+  ``BOOTSTRAP_REPS`` resamples and ``random_state=STATS_SEED``, so a submission evaluated once
+  has exactly the numbers its evaluation summary printed. Every finished episode in the store
+  counts (a cell evaluated twice pools both runs).
 """
 
 from __future__ import annotations
@@ -39,6 +45,8 @@ from ahtbench import stats
 from ahtbench.backends import LOCAL, BackendChoice
 from ahtbench.errors import UserError
 from ahtbench.evaluate import BOOTSTRAP_REPS, DEFAULT_DB, STATS_SEED, game_seed
+from ahtbench.evaluate.references import FLOOR, NORMALIZER_DIGITS
+from ahtbench.hashing import sha256_file
 from ahtbench.overcooked.layouts import ALIASES, LAYOUTS
 from ahtbench.partners import REPO_ROOT, Category
 from ahtbench.store import Store
@@ -48,6 +56,9 @@ BUNDLED_DIR = REPO_ROOT / "leaderboard"
 BUNDLED_DB = BUNDLED_DIR / "results.sqlite"
 USER_DB = Path(DEFAULT_DB)  # the evaluator's default, relative to the working directory
 ENTRIES_DIR = REPO_ROOT / "agents" / "reference"
+# The random example agent: a floor row wherever it is stored (matched by its file's sha256).
+RANDOM_AGENT = REPO_ROOT / "agents" / "examples" / "random_agent.py"
+RANDOM_FLOOR_NAME = "random"
 
 # The held-out behaviour-cloned proxy human of each layout: `human-proxy/<layout>-v1`.
 PROXY_HUMAN = "human-proxy"
@@ -71,6 +82,7 @@ PAPER_LAYOUT = "cramped_room"
 REFERENCE = "reference"
 SUBMISSION = "submission"
 NORMALIZER = "normalizer"
+FLOOR_ROLE = "floor"
 
 LAYOUTS_ORDER = {name: i for i, name in enumerate(LAYOUTS)}
 
@@ -88,7 +100,8 @@ class StoredSubmission:
     Attributes:
         uid: "<file index>:<submission id>", unique over the merged files.
         name: its name in the store.
-        role: REFERENCE (a reference entry), SUBMISSION or NORMALIZER.
+        role: REFERENCE (a reference entry), FLOOR_ROLE (the floor reference or the random
+            example agent), SUBMISSION or NORMALIZER.
         kind: python, checkpoint or reference.
         fingerprint: sha256 over the agent and the files it loaded.
         entry: the reference entry's key (``sp``, ``br8``, ...) or None.
@@ -150,6 +163,11 @@ class Results:
         return tuple(s for s in self.submissions if s.role == NORMALIZER)
 
     @property
+    def floor(self) -> StoredSubmission | None:
+        """The floor reference (the always-stay agent), if the results have it."""
+        return next((s for s in self.submissions if s.name == FLOOR.name), None)
+
+    @property
     def ranked(self) -> tuple[StoredSubmission, ...]:
         return tuple(s for s in self.submissions if s.role != NORMALIZER)
 
@@ -171,7 +189,18 @@ class Results:
         for s in self.normalizers:
             for task in s.tasks(LAYOUTS, self.categories()):
                 best[task] = max(best.get(task, -math.inf), s.task_mean(task))
-        return best
+        return {task: round(mean, NORMALIZER_DIGITS) for task, mean in best.items()}
+
+    def floor_returns(self) -> dict[TaskKey, float]:
+        """(layout, partner) -> `R_floor`: the floor reference's mean return (seats weighted
+        equally), what the partner achieves alone."""
+        floor = self.floor
+        if floor is None:
+            return {}
+        return {
+            task: round(floor.task_mean(task), NORMALIZER_DIGITS)
+            for task in floor.tasks(LAYOUTS, self.categories())
+        }
 
     def layouts(self) -> tuple[str, ...]:
         """Layouts with results, in the classic order."""
@@ -273,9 +302,17 @@ def load_results(paths: Sequence[str | Path], versions: tuple[str, str] | None =
         seeds[uid].add((layout, int(seed)))
 
     submissions = []
+    random_sha = sha256_file(RANDOM_AGENT) if RANDOM_AGENT.is_file() else None
     for row in subs.itertuples(index=False):
         entry = _entry_key(row.name, row.path)
-        role = NORMALIZER if row.is_reference else REFERENCE if entry else SUBMISSION
+        if row.name == FLOOR.name:
+            role = FLOOR_ROLE
+        elif row.is_reference:
+            role = NORMALIZER
+        elif entry:
+            role = REFERENCE
+        else:
+            role = FLOOR_ROLE if row.sha256 == random_sha else SUBMISSION
         submissions.append(
             StoredSubmission(
                 uid=row.uid,
@@ -378,7 +415,13 @@ class Task:
     layout: str
     partner_id: str
     category: str
-    reference_return: float  # NaN without a positive reference
+    reference_return: float  # R_ref; NaN without a reference result
+    floor_return: float = math.nan  # R_floor; NaN without a floor result
+
+    @property
+    def informative(self) -> bool:
+        """Whether normalized scores cover it: R_ref - R_floor of at least `stats.MIN_GAP`."""
+        return bool(stats.informative(self.reference_return, self.floor_return))
 
 
 @dataclass(frozen=True)
@@ -418,6 +461,8 @@ class Provenance:
             seed in hex where it is not one of the first SEED_SEARCH.
         date: day (UTC) of the newest finished run.
         normalizers: names of the normalizer submissions.
+        ci: the bootstrap of the aggregates' CIs (`stats.CI_PARTNERS` or `stats.CI_EPISODES`).
+        floor: name of the floor reference whose runs give R_floor ("" if none).
     """
 
     ahtbench_version: str
@@ -431,6 +476,8 @@ class Provenance:
     hidden: int
     reps: int = BOOTSTRAP_REPS
     random_state: int = STATS_SEED
+    ci: str = stats.CI_PARTNERS
+    floor: str = ""
 
 
 @dataclass(frozen=True)
@@ -443,6 +490,27 @@ class Leaderboard:
     rows: tuple[Row, ...]
     provenance: Provenance
 
+    @property
+    def uninformative(self) -> tuple[Task, ...]:
+        """The tasks left out of normalized scores (R_ref - R_floor under `stats.MIN_GAP`, or
+        no reference or floor result)."""
+        return tuple(t for t in self.tasks if not t.informative)
+
+    def below_floor(self) -> tuple[tuple[str, str], ...]:
+        """(reference entry, layout) where the entry's normalized score is not above every floor
+        row's: the layouts on which it learned nothing a floor agent would not do."""
+        floors = [r for r in self.rows if r.submission.role == FLOOR_ROLE]
+        out = []
+        for r in self.rows:
+            if r.submission.role != REFERENCE or not floors:
+                continue
+            for lay, g in r.layouts.items():
+                floor_best = [f.layouts[lay].normalized for f in floors if lay in f.layouts]
+                floor_best = [x for x in floor_best if math.isfinite(x)]
+                if floor_best and not g.normalized > max(floor_best):
+                    out.append((r.name, lay))
+        return tuple(out)
+
 
 def leaderboard(
     results: Results,
@@ -450,22 +518,34 @@ def leaderboard(
     categories: Sequence[str] | None = None,
     reps: int = BOOTSTRAP_REPS,
     random_state: int = STATS_SEED,
+    ci: str = stats.CI_PARTNERS,
 ) -> Leaderboard:
-    """Rank every shown submission (normalizers aside) by its overall normalized score.
+    """Rank every shown submission (normalizers aside, floor rows included) by its overall
+    normalized score.
 
     A submission is ranked when it has every task of the selection (every partner on the chosen
     layouts and categories that any submission has); rows are ordered by normalized score, then
     mean return, then name.
+
+    Args:
+        ci: `stats.CI_PARTNERS` (two-level bootstrap, the default) or `stats.CI_EPISODES`.
     """
     layouts = resolve_layouts(results, layouts)
     categories = resolve_categories(results, categories)
     refs = results.reference_returns()
+    floors = results.floor_returns()
     all_tasks = sorted({t for s in results.ranked for t in s.tasks(layouts, categories)})
     kinds = {}
     for s in results.submissions:
         kinds |= s.categories
     tasks = tuple(
-        Task(lay, pid, kinds[(lay, pid)], _positive(refs.get((lay, pid))))
+        Task(
+            lay,
+            pid,
+            kinds[(lay, pid)],
+            _known(refs.get((lay, pid))),
+            _known(floors.get((lay, pid))),
+        )
         for lay, pid in sorted(
             all_tasks, key=lambda t: (LAYOUTS_ORDER[t[0]], _category_rank(kinds[t]), t[1])
         )
@@ -475,7 +555,8 @@ def leaderboard(
         mine = sub.tasks(layouts, categories)
         if not mine:
             continue
-        rows.append(_row(sub, mine, refs, reps, random_state, complete=len(mine) == len(tasks)))
+        complete = len(mine) == len(tasks)
+        rows.append(_row(sub, mine, refs, floors, reps, random_state, ci, complete))
     rows.sort(key=_row_order)
     ranked, rank = [], 0
     for row in rows:
@@ -483,37 +564,40 @@ def leaderboard(
             rank += 1
             row = _with_rank(row, rank)
         ranked.append(row)
-    provenance = _provenance_of(results, layouts, categories, reps, random_state)
+    provenance = _provenance_of(results, layouts, categories, reps, random_state, ci)
     return Leaderboard(layouts, categories, tasks, tuple(ranked), provenance)
 
 
-def _positive(value: float | None) -> float:
-    return float(value) if value is not None and value > 0 else math.nan
+def _known(value: float | None) -> float:
+    return math.nan if value is None else float(value)
 
 
 def _row(
     sub: StoredSubmission,
     tasks: list[TaskKey],
     refs: dict[TaskKey, float],
+    floors: dict[TaskKey, float],
     reps: int,
     random_state: int,
+    ci: str,
     complete: bool,
 ) -> Row:
-    # Same cell order and draws as `evaluate.summarize`: tasks sorted by (layout, partner),
-    # seat 0 then seat 1, one generator for all cells.
-    cells = [sub.cells[(*t, s)] for t in tasks for s in (0, 1)]
-    boot = stats.bootstrap_ragged_means(cells, reps, random_state).reshape(reps, len(tasks), 2)
-    cell_means = np.array([c.mean() for c in cells]).reshape(len(tasks), 2)
+    # Same cells, strata and draws as `evaluate.summarize`: tasks sorted by (layout, partner),
+    # seat 0 then seat 1, strata (layout, category), one `stats.aggregate` call.
+    cells = [[sub.cells[(*t, s)] for s in (0, 1)] for t in tasks]
+    cell_means = np.array([[c.mean() for c in task] for task in cells])
     normalizers = np.array([refs.get(t, math.nan) for t in tasks])
+    floor_means = np.array([floors.get(t, math.nan) for t in tasks])
     cats = [sub.categories[t] for t in tasks]
     groups: dict[str, list[int]] = {"all": list(range(len(tasks)))}
     for c in sorted(set(cats), key=_category_rank):
         groups[f"category:{c}"] = [i for i, x in enumerate(cats) if x == c]
     for lay in [x for x in LAYOUTS if any(t[0] == x for t in tasks)]:
         groups[f"layout:{lay}"] = [i for i, t in enumerate(tasks) if t[0] == lay]
-    agg = stats.group_stats_of_means(cell_means, normalizers, boot, groups)
+    strata = [(t[0], c) for t, c in zip(tasks, cats, strict=True)]
+    agg = stats.aggregate(cells, normalizers, floor_means, strata, groups, ci, reps, random_state)
     task_means = cell_means.mean(axis=1)
-    scores = stats.normalized_scores(task_means, normalizers)
+    scores = stats.normalized_scores(task_means, normalizers, floor_means)
     return Row(
         rank=0 if complete else None,
         submission=sub,
@@ -521,7 +605,7 @@ def _row(
         categories={k[9:]: v for k, v in agg.items() if k.startswith("category:")},
         layouts={k[7:]: v for k, v in agg.items() if k.startswith("layout:")},
         tasks={t: (float(task_means[i]), float(scores[i])) for i, t in enumerate(tasks)},
-        episodes=sum(len(c) for c in cells),
+        episodes=sum(len(c) for task in cells for c in task),
     )
 
 
@@ -631,8 +715,9 @@ class PaperTable:
 def paper_table(
     results: Results, layouts: Sequence[str] | None = None, entries_dir: Path = ENTRIES_DIR
 ) -> PaperTable:
-    """Return with the held-out proxy human (mean ± SE) per layout and training cost, for the six
-    reference entries (rows SP ... BR(H_gamma)), then any other submission with such results."""
+    """Return with the held-out proxy human (mean ± SE) per layout and training cost, for the
+    reference entries (rows SP ... BR(H_gamma)), then any other submission with such results
+    (floor rows labelled "(floor)")."""
     layouts = resolve_layouts(results, layouts)
     by_entry = {s.entry: s for s in results.ranked if s.entry}
     rows = []
@@ -652,7 +737,8 @@ def paper_table(
             continue
         found = {lay: _proxy_human(sub, lay) for lay in layouts}
         if any(found.values()):
-            rows.append(PaperRow(sub.name, None, found, None, None))
+            label = f"{sub.name} (floor)" if sub.role == FLOOR_ROLE else sub.name
+            rows.append(PaperRow(label, None, found, None, None))
     return PaperTable(layouts, tuple(rows), _provenance_of(results, layouts, [PROXY_HUMAN]))
 
 
@@ -676,6 +762,7 @@ def _provenance_of(
     categories: Sequence[str],
     reps: int = BOOTSTRAP_REPS,
     random_state: int = STATS_SEED,
+    ci: str = stats.CI_PARTNERS,
 ) -> Provenance:
     """Provenance of the ranked submissions' results on `layouts` x `categories`."""
     subs = results.ranked
@@ -697,6 +784,8 @@ def _provenance_of(
         hidden=results.hidden,
         reps=reps,
         random_state=random_state,
+        ci=ci,
+        floor=results.floor.name if results.floor else "",
     )
 
 
@@ -804,8 +893,8 @@ class ComparisonRow:
     Attributes:
         group: a partner category or "all".
         returns: difference of mean returns.
-        normalized: difference of normalized scores (per cell: min(cell mean / reference return
-            of its task, 1); cells without a reference return are left out).
+        normalized: difference of normalized scores (per cell: (cell mean - R_floor) / (R_ref -
+            R_floor) of its task; cells of uninformative tasks are left out).
     """
 
     group: str
@@ -841,6 +930,7 @@ def compare(
     layouts = resolve_layouts(results, layouts)
     categories = resolve_categories(results, categories)
     refs = results.reference_returns()
+    floors = results.floor_returns()
     common = sorted(
         c
         for c in set(sa.cells) & set(sb.cells)
@@ -854,8 +944,9 @@ def compare(
     mean_a = np.array([sa.cells[c].mean() for c in common])
     mean_b = np.array([sb.cells[c].mean() for c in common])
     ref = np.array([refs.get(c[:2], math.nan) for c in common])
-    norm_a = stats.normalized_scores(mean_a, ref)
-    norm_b = stats.normalized_scores(mean_b, ref)
+    floor = np.array([floors.get(c[:2], math.nan) for c in common])
+    norm_a = stats.normalized_scores(mean_a, ref, floor)
+    norm_b = stats.normalized_scores(mean_b, ref, floor)
     cats = np.array([sa.categories[c[:2]] for c in common])
     groups = [c for c in categories if (cats == c).any()] + ["all"]
     rows = []
@@ -876,19 +967,29 @@ def compare(
 
 @dataclass(frozen=True)
 class RefreshPlan:
-    """Which reference entries `refresh` evaluates and which it skips (files that are missing)."""
+    """Which reference entries `refresh` evaluates and which it skips (files that are missing),
+    and the floor agents it evaluates after them (the floor reference needs no file: every
+    evaluation adds its runs)."""
 
     found: tuple[tuple[str, Path], ...]  # (label, agent file)
     missing: tuple[tuple[str, Path], ...] = field(default=())
+    floors: tuple[tuple[str, Path], ...] = field(default=())
+
+    @property
+    def agents(self) -> tuple[tuple[str, Path], ...]:
+        """(label, agent file) of everything evaluated: the found entries, then the floors."""
+        return self.found + self.floors
 
 
 def refresh_plan(entries_dir: Path = ENTRIES_DIR) -> RefreshPlan:
-    """The six entries' agent files ``<entries_dir>/<key>.py``, found and missing."""
+    """The six entries' agent files ``<entries_dir>/<key>.py``, found and missing, and the
+    random example agent as a floor row."""
     found, missing = [], []
     for entry in ENTRIES.values():
         path = entries_dir / f"{entry.key}.py"
         (found if path.is_file() else missing).append((entry.label, path))
-    return RefreshPlan(tuple(found), tuple(missing))
+    floors = ((RANDOM_FLOOR_NAME, RANDOM_AGENT),) if RANDOM_AGENT.is_file() else ()
+    return RefreshPlan(tuple(found), tuple(missing), floors)
 
 
 def refresh(
@@ -902,7 +1003,8 @@ def refresh(
     progress=None,
     backend: BackendChoice = LOCAL,
 ) -> list:
-    """Evaluate every found entry of `plan` into `db` under its label (resuming what is stored).
+    """Evaluate every found entry and floor agent of `plan` into `db` under its label (resuming
+    what is stored); every evaluation adds the chef's and the floor reference's runs it lacks.
 
     Returns:
         the `evaluate.Evaluation` of each entry.
@@ -919,7 +1021,7 @@ def refresh(
             "train them with ahtbench train-reference"
         )
     evaluations = []
-    for label, path in plan.found:
+    for label, path in plan.agents:
         config = ev.EvalConfig(
             path=str(path),
             layouts=tuple(layouts) if layouts else None,

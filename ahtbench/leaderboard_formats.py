@@ -18,8 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ahtbench import plots
+from ahtbench import plots, stats
+from ahtbench.evaluate.references import FLOOR
 from ahtbench.leaderboard import (
+    FLOOR_ROLE,
     PAPER_LAYOUT,
     PROXY_HUMAN,
     REFERENCE,
@@ -32,7 +34,13 @@ from ahtbench.leaderboard import (
 )
 
 FORMATS = ("terminal", "md", "csv", "latex", "html")
-CI_TEXT = "95% stratified bootstrap CI"
+CI_TEXT = "95% bootstrap CI"
+CI_METHOD_TEXT = {
+    stats.CI_PARTNERS: "resampling partners within each layout and category, then their episodes",
+    stats.CI_EPISODES: "resampling episodes within each partner and seat, the partners fixed",
+}
+ROLE_TEXT = {REFERENCE: "reference", FLOOR_ROLE: "floor"}
+FLOOR_NAME = FLOOR.name
 
 
 # -- display tables ----------------------------------------------------------------------------
@@ -108,7 +116,8 @@ def provenance_text(p: Provenance) -> str:
         f"evaluation seed{'s' if len(p.seeds) != 1 else ''} {seeds}",
         f"newest run {p.date or '-'}",
         f"results: {', '.join(p.sources)}",
-        f"normalized by {', '.join(p.normalizers) or 'no reference (no normalized scores)'}",
+        f"normalized by {', '.join(p.normalizers) or 'no reference (no normalized scores)'}"
+        f" and {p.floor or 'no floor (no normalized scores)'}",
     ]
     if p.hidden:
         parts.append(f"{p.hidden} older or other-version submissions not shown")
@@ -127,7 +136,7 @@ def ranking_view(lb: Leaderboard) -> View:
         cells = [
             Cell(str(r.rank) if r.rank else "-", r.rank),
             Cell(r.name, r.name),
-            Cell("reference" if r.submission.role == REFERENCE else "", r.submission.role),
+            Cell(ROLE_TEXT.get(r.submission.role, ""), r.submission.role),
             _ci(o.normalized, o.normalized_ci, 2),
             Cell(_f(o.iqm, 2), _num(o.iqm)),
             Cell(_f(o.mean_return, 1), _num(o.mean_return)),
@@ -143,19 +152,53 @@ def ranking_view(lb: Leaderboard) -> View:
         cells.append(Cell(f"{len(r.tasks)}/{len(lb.tasks)}", len(r.tasks)))
         cells.append(Cell(f"{r.episodes:,}", r.episodes))
         rows.append(tuple(cells))
+    p = lb.provenance
     notes = (
-        "score: normalized score, min(mean return / reference return, 1) per partner, averaged "
-        f"over partners, with its {CI_TEXT} ({lb.provenance.reps} resamples, "
-        f"random_state={lb.provenance.random_state}); IQM: interquartile mean of the same "
-        "scores; return: mean sparse return. Category and layout columns: normalized score "
-        "over that group's partners.",
-        "reference: one of the six reference entries (agents/reference). Rank '-': the entry "
+        f"score: {stats.SCORE_DEFINITION}; averaged over partners, with its {CI_TEXT} "
+        f"({CI_METHOD_TEXT.get(p.ci, p.ci)}; {p.reps} resamples, random_state={p.random_state}"
+        "). IQM: interquartile mean of the same scores; return: mean sparse return. Category "
+        "and layout columns: normalized score over that group's partners.",
+        uninformative_text(lb),
+        "reference: one of the reference entries (agents/reference). floor: the "
+        f"always-stay agent ({FLOOR_NAME}, whose returns are R_floor) and the random example "
+        "agent (agents/examples/random_agent.py), not reference entries. Rank '-': the entry "
         "lacks some of the tasks (partner, layout) shown; pass --layouts or --categories to "
-        "compare on common ground. '-' in a cell: no result, or no partner of the group with "
-        "a positive reference return.",
-        provenance_text(lb.provenance),
+        "compare on common ground. '-' in a cell: no result, or no informative partner in the "
+        "group.",
+        below_floor_text(lb),
+        provenance_text(p),
     )
-    return View("ranking", "Ranking", headers, numeric, tuple(rows), notes)
+    return View("ranking", "Ranking", headers, numeric, tuple(rows), tuple(n for n in notes if n))
+
+
+def uninformative_text(lb: Leaderboard) -> str:
+    """The sentence that counts and names the partners left out of normalized scores."""
+    left_out = lb.uninformative
+    if not left_out:
+        return f"Every partner shown is informative (R_ref - R_floor >= {stats.MIN_GAP:g})."
+    names = ", ".join(
+        f"{t.partner_id} ({_f(t.reference_return - t.floor_return, 0)})" for t in left_out
+    )
+    return (
+        f"Left out of normalized scores: {len(left_out)} of {len(lb.tasks)} partners with "
+        f"R_ref - R_floor under {stats.MIN_GAP:g} (in parentheses; '-': no reference or floor "
+        f"result): {names}."
+    )
+
+
+def below_floor_text(lb: Leaderboard) -> str:
+    """The sentence that names the reference entries not above the floor rows on a layout."""
+    below = lb.below_floor()
+    if not below:
+        return ""
+    by_layout: dict[str, list[str]] = {}
+    for name, lay in below:
+        by_layout.setdefault(lay, []).append(name)
+    parts = "; ".join(f"{lay}: {', '.join(names)}" for lay, names in by_layout.items())
+    return (
+        "Not above both floor rows (they learned nothing there that doing nothing or acting at "
+        f"random would not): {parts}."
+    )
 
 
 def paper_view(table: PaperTable) -> View:
@@ -239,7 +282,8 @@ def comparison_view(cmp: Comparison) -> View:
     notes = (
         f"{cmp.a} minus {cmp.b}, paired on the (partner, layout, seat) cells both were evaluated "
         f"on ({', '.join(cmp.layouts)}): mean over cells of each cell's mean return, and of its "
-        "normalized score min(cell mean / reference return, 1). CIs: percentile bootstrap "
+        "normalized score (cell mean - R_floor) / (R_ref - R_floor) of its partner (cells of "
+        "uninformative partners left out). CIs: percentile bootstrap "
         f"resampling cells with replacement ({cmp.provenance.reps} resamples, "
         f"random_state={cmp.provenance.random_state}); an interval that excludes 0 is a "
         "difference at the 5% level.",
@@ -430,6 +474,8 @@ CROSSPLAY_CSV_HEADER = (
     "category",
     "mean_return",
     "reference_return",
+    "floor_return",
+    "informative",
     "normalized",
 )
 
@@ -451,6 +497,8 @@ def crossplay_csv(lb: Leaderboard) -> str:
                     t.category,
                     mean,
                     t.reference_return,
+                    t.floor_return,
+                    int(t.informative),
                     score,
                 )
             )
@@ -560,7 +608,7 @@ def category_chart(lb: Leaderboard, standalone: bool = True) -> str:
         groups,
         series,
         "normalized score",
-        y_max=1.0,
+        y_max=1.0,  # raised where a score is above 1
         standalone=standalone,
     )
 
@@ -583,7 +631,8 @@ def crossplay_heatmap(lb: Leaderboard, layout: str, standalone: bool = True) -> 
             row_labels.append(f"{mean:.0f}")
             row_tips.append(
                 f"{r.name} with {t.partner_id}: mean return {mean:.1f}, normalized "
-                f"{_f(score, 3)} (reference {_f(t.reference_return, 1)})"
+                f"{_f(score, 3)} (reference {_f(t.reference_return, 1)}, floor "
+                f"{_f(t.floor_return, 1)})"
             )
         labels.append(row_labels)
         tips.append(row_tips)
@@ -594,7 +643,7 @@ def crossplay_heatmap(lb: Leaderboard, layout: str, standalone: bool = True) -> 
         colours,
         labels,
         tips,
-        legend="normalized score (grey: none)",
+        legend="normalized score (grey: none or uninformative)",
         standalone=standalone,
     )
 
@@ -634,6 +683,7 @@ th[aria-sort=ascending]::after{content:" \\25B2"}
 th[aria-sort=descending]::after{content:" \\25BC"}
 td.num,th.num{text-align:right}
 tr.reference td{background:#f5f9ff}
+tr.floor td{background:#f7f7f7;color:#555}
 figure{margin:1rem 0}
 """
 
@@ -686,8 +736,8 @@ def html_table(view: View) -> str:
     out.append("</tr></thead>")
     out.append("<tbody>")
     for row in view.rows:
-        ref = view.id == "ranking" and len(row) > 2 and row[2].text == "reference"
-        out.append('<tr class="reference">' if ref else "<tr>")
+        role = row[2].text if view.id == "ranking" and len(row) > 2 else ""
+        out.append(f'<tr class="{role}">' if role in ROLE_TEXT.values() else "<tr>")
         for cell, numeric in zip(row, view.numeric, strict=True):
             sort = "" if cell.sort is None else str(cell.sort)
             cls = ' class="num"' if numeric else ""

@@ -131,7 +131,8 @@ def bar_chart(
     Args:
         groups: x labels (G).
         series: S series of G values each, with their interval bounds.
-        y_max: top of the axis (default: the largest bound, rounded up).
+        y_max: top of the axis (default, and where a value or bound is above it: the largest
+            one, rounded up); the axis reaches below 0 where a value or bound is negative.
     """
     bar_w, gap, left, top, plot_h = 14.0, 20.0, 48.0, 28.0, 200.0
     group_w = max(len(series) * bar_w + gap, 76.0)
@@ -140,11 +141,13 @@ def bar_chart(
     height = top + plot_h + 40
     finite = [v for s in series for v in (*s.values, *s.hi) if math.isfinite(v)]
     top_value = y_max if y_max is not None else max(finite, default=1.0)
-    ticks = nice_ticks(0.0, top_value if top_value > 0 else 1.0, 4)
-    y_top = ticks[-1]
+    top_value = max(top_value, *finite) if finite else top_value
+    low_value = min(0.0, *(v for s in series for v in (*s.values, *s.lo) if math.isfinite(v)))
+    ticks = nice_ticks(low_value, top_value if top_value > 0 else 1.0, 4)
+    y_bottom, y_top = ticks[0], ticks[-1]
 
     def y(v: float) -> float:
-        return top + plot_h * (1 - v / y_top)
+        return top + plot_h * (y_top - v) / (y_top - y_bottom)
 
     body = [_text(left, 16, title, extra=' font-weight="bold"')]
     body += _y_grid(ticks, y, left, left + group_w * len(groups))
@@ -162,7 +165,7 @@ def bar_chart(
                 tip += f" [{lo:.3f}, {hi:.3f}]"
             body.append(
                 f'<rect class="bar" x="{_n(x + 1)}" y="{_n(y(max(v, 0)))}" '
-                f'width="{_n(bar_w - 2)}" height="{_n(abs(y(0) - y(max(v, 0))))}" '
+                f'width="{_n(bar_w - 2)}" height="{_n(abs(y(0) - y(v)))}" '
                 f'fill="{colour(i)}"><title>{escape(tip)}</title></rect>'
             )
             if math.isfinite(lo) and math.isfinite(hi):
@@ -205,7 +208,8 @@ def heatmap(
     """A matrix of coloured cells (NaN: grey), each with a short label and a tooltip.
 
     Args:
-        colour_values: (R, C) float; colour goes from LOW at vmin to HIGH at vmax.
+        colour_values: (R, C) float; colour goes from LOW at vmin to HIGH at vmax (values
+            beyond take the end colours).
         labels: R x C short texts drawn in the cells.
         tips: R x C tooltips.
     """
@@ -227,7 +231,7 @@ def heatmap(
         body.append(_text(left - 6, yy + 14, row, "end"))
         for j in range(n_cols):
             v = values[i, j]
-            t = (v - vmin) / (vmax - vmin) if vmax > vmin else 0.0
+            t = min(max((v - vmin) / (vmax - vmin), 0.0), 1.0) if vmax > vmin else 0.0
             fill = _blend(LOW, HIGH, t) if math.isfinite(v) else MISSING
             ink = "#fff" if math.isfinite(v) and t > 0.55 else "#222"
             x = left + j * cell_w

@@ -3,13 +3,22 @@
 Shapes used throughout:
 
 * ``returns``: (T, S, N) float, the episode returns of T tasks (a task is one partner on one
-  layout), S seats (2) and N episodes per (task, seat) cell;
-* ``normalizers``: (T,) float, the reference return of each task (see `normalized_scores`).
+  layout), S seats (2) and N episodes per (task, seat) cell; ``cells``: the same as T sequences
+  of S arrays, for cells of different sizes;
+* ``references``, ``floors``: (T,) float, `R_ref` and `R_floor` of each task (see
+  `normalized_scores`).
 
-Confidence intervals are percentile intervals of a stratified bootstrap: every (task, seat) cell's
-episodes are resampled with replacement independently of the other cells (rliable resamples runs
-within each task in the same way), and every statistic is recomputed on each of ``reps`` resamples.
-One resample draw serves all groups of an evaluation, so their intervals are consistent.
+Two bootstraps give the confidence intervals of aggregates (percentile intervals over ``reps``
+resamples; one resample draw serves all groups of an evaluation, so their intervals are
+consistent):
+
+* ``partners`` (the default, `two_level_bootstrap`): each resample draws the partners of every
+  stratum (a layout and partner category) with replacement, then the episodes of every drawn
+  (partner, seat) cell with replacement. Its interval says how much a score depends on *which*
+  partners were met, not only on episode noise. rliable's `StratifiedBootstrap` with
+  ``task_bootstrap=True`` is the same procedure with one stratum (tests compare the two).
+* ``episodes`` (`episode_bootstrap`): every cell's episodes are resampled, the partners stay
+  (rliable's default, ``task_bootstrap=False``).
 """
 
 from __future__ import annotations
@@ -21,6 +30,18 @@ import numpy as np
 
 DEFAULT_REPS = 2000
 IQM_CUT = 0.25
+# A partner with which the best reference gains less than one soup (20 points) over what the
+# partner achieves alone cannot tell agents apart: it is left out of normalized scores.
+MIN_GAP = 20.0
+CI_PARTNERS = "partners"
+CI_EPISODES = "episodes"
+CI_METHODS = (CI_PARTNERS, CI_EPISODES)
+SCORE_DEFINITION = (
+    "normalized score per partner = (R - R_floor) / (R_ref - R_floor), not clipped: R = mean "
+    "return with the partner (both seats), R_floor = the partner with the always-stay agent "
+    "(reference:floor), R_ref = best mean return of any other reference (the scripted chef, "
+    f"--reference entries); partners with R_ref - R_floor < {MIN_GAP:g} are left out"
+)
 
 
 def mean_and_se(x: np.ndarray, axis: int = -1) -> tuple[np.ndarray, np.ndarray]:
@@ -101,7 +122,8 @@ def percentile_ci(samples: np.ndarray, alpha: float = 0.05) -> np.ndarray:
 
 def interquartile_mean(x: np.ndarray, axis: int = -1) -> np.ndarray:
     """Mean of the middle 50%: sort, drop floor(n / 4) values at each end (scipy's trim_mean
-    with proportion 0.25, as rliable's IQM), average the rest.
+    with proportion 0.25, as rliable's IQM), average the rest. NaNs are left out (n counts the
+    finite values); with no finite value the result is NaN.
 
     Args:
         x: (..., T) values.
@@ -109,30 +131,59 @@ def interquartile_mean(x: np.ndarray, axis: int = -1) -> np.ndarray:
     Returns:
         x's shape without `axis`.
     """
-    x = np.sort(np.asarray(x, np.float64), axis=axis)
-    n = x.shape[axis]
-    cut = int(IQM_CUT * n)
-    return np.take(x, np.arange(cut, n - cut), axis=axis).mean(axis=axis)
+    x = np.moveaxis(np.asarray(x, np.float64), axis, -1)
+    x = np.sort(x, axis=-1)  # NaNs last
+    n = np.isfinite(x).sum(axis=-1)
+    cut = (IQM_CUT * n).astype(np.int64)
+    pos = np.arange(x.shape[-1])
+    keep = (pos >= cut[..., None]) & (pos < (n - cut)[..., None])
+    total = np.where(keep, x, 0.0).sum(axis=-1)
+    count = keep.sum(axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
 
 
-def normalized_scores(task_means: np.ndarray, normalizers: np.ndarray) -> np.ndarray:
-    """Normalized score of each task: mean return over the reference return, capped at 1.
+def informative(references: np.ndarray, floors: np.ndarray, min_gap: float = MIN_GAP) -> np.ndarray:
+    """Whether a task can tell agents apart: `R_ref - R_floor >= min_gap` (both known).
 
-    The reference return of a task (partner on layout) is the best mean return that any reference
-    agent reached with that partner on that layout, both seats pooled (BR-Prox-like). A task whose
-    reference return is not positive has no normalized score (NaN).
+    Args:
+        references, floors: (..., T) `R_ref` and `R_floor`.
+
+    Returns:
+        (..., T) bool.
+    """
+    gap = np.asarray(references, np.float64) - np.asarray(floors, np.float64)
+    return np.isfinite(gap) & (gap >= min_gap)
+
+
+def normalized_scores(
+    task_means: np.ndarray,
+    references: np.ndarray,
+    floors: np.ndarray,
+    min_gap: float = MIN_GAP,
+) -> np.ndarray:
+    """Normalized score of each task: ``(R - R_floor) / (R_ref - R_floor)``, not clipped.
+
+    `R` is the agent's mean return with the partner, `R_floor` the partner's return with the
+    always-stay agent (what it achieves alone), `R_ref` the best mean return of any other
+    reference with it (both seats pooled). 0 is doing nothing, 1 is the best reference; below 0
+    the agent gets in its partner's way, above 1 it beats every reference. A task that is not
+    `informative` has no score (NaN).
 
     Args:
         task_means: (..., T) mean return per task.
-        normalizers: (T,) reference return per task.
+        references, floors: (..., T) `R_ref` and `R_floor` per task (broadcast against
+            task_means).
 
     Returns:
-        (..., T) float64 in [0, 1] (or NaN).
+        (..., T) float64 (NaN where not informative).
     """
-    ref = np.asarray(normalizers, np.float64)
+    ref = np.asarray(references, np.float64)
+    floor = np.asarray(floors, np.float64)
+    valid = informative(ref, floor, min_gap)
     with np.errstate(divide="ignore", invalid="ignore"):
-        scores = np.minimum(np.asarray(task_means, np.float64) / ref, 1.0)
-    return np.where(ref > 0, scores, np.nan)
+        scores = (np.asarray(task_means, np.float64) - floor) / (ref - floor)
+    return np.where(valid, scores, np.nan)
 
 
 @dataclass(frozen=True)
@@ -150,10 +201,10 @@ class GroupStats:
 
     Attributes:
         n_tasks: tasks in the group.
-        n_normalized: tasks with a reference return (those the normalized scores cover).
+        n_normalized: informative tasks (those the normalized scores cover).
         mean_return, mean_return_ci: mean over tasks of the task's mean return (both seats).
-        normalized, normalized_ci: mean over tasks of the normalized score.
-        iqm, iqm_ci: interquartile mean over tasks of the normalized score.
+        normalized, normalized_ci: mean over informative tasks of the normalized score.
+        iqm, iqm_ci: interquartile mean over informative tasks of the normalized score.
     """
 
     n_tasks: int
@@ -177,71 +228,133 @@ def cell_stats(returns: np.ndarray, boot_means: np.ndarray, alpha: float = 0.05)
     return CellStats(mean=mean, se=se, ci=percentile_ci(boot_means, alpha))
 
 
+@dataclass(frozen=True)
+class Bootstrap:
+    """Resamples of the (task, seat) cells of an evaluation.
+
+    Attributes:
+        draws: (reps, T) int64: the task drawn into each of the T slots of each resample (the
+            identity for `episode_bootstrap`).
+        means: (reps, T, S) float64: the mean of the resampled episodes of each slot and seat.
+    """
+
+    draws: np.ndarray
+    means: np.ndarray
+
+
+def episode_bootstrap(
+    cells: Sequence[Sequence[np.ndarray]],
+    reps: int = DEFAULT_REPS,
+    random_state: int | np.random.Generator = 0,
+) -> Bootstrap:
+    """Episodes resampled within each (task, seat) cell; the tasks stay.
+
+    Args:
+        cells: T sequences of S arrays (N_ts,): the episode returns of each cell.
+
+    Returns:
+        the `Bootstrap` (the same draws as `bootstrap_ragged_means` of the flattened cells).
+    """
+    n_tasks, n_seats = len(cells), len(cells[0])
+    flat = [c for task in cells for c in task]
+    means = bootstrap_ragged_means(flat, reps, random_state).reshape(reps, n_tasks, n_seats)
+    return Bootstrap(np.broadcast_to(np.arange(n_tasks), (reps, n_tasks)), means)
+
+
+def two_level_bootstrap(
+    cells: Sequence[Sequence[np.ndarray]],
+    strata: Sequence,
+    reps: int = DEFAULT_REPS,
+    random_state: int | np.random.Generator = 0,
+) -> Bootstrap:
+    """Partners resampled within strata, then episodes within every drawn (partner, seat) cell.
+
+    Each resample fills the slots of every stratum with tasks of that stratum drawn with
+    replacement, then resamples each slot's episodes with replacement, independently for every
+    slot (a task drawn twice gets two episode resamples), as rliable's `StratifiedBootstrap`
+    with ``task_bootstrap=True`` does within its one stratum.
+
+    Args:
+        cells: T sequences of S arrays (N_ts,): the episode returns of each cell.
+        strata: (T,) hashable label of each task's stratum.
+        reps: number of resamples.
+        random_state: seed or Generator.
+
+    Returns:
+        the `Bootstrap`.
+    """
+    rng = np.random.default_rng(random_state)
+    labels = list(strata)
+    n_tasks, n_seats = len(cells), len(cells[0])
+    if len(labels) != n_tasks:
+        raise ValueError(f"{len(labels)} strata labels for {n_tasks} tasks")
+    draws = np.empty((reps, n_tasks), np.int64)
+    for label in dict.fromkeys(labels):
+        members = np.array([t for t, x in enumerate(labels) if x == label])
+        draws[:, members] = members[rng.integers(0, len(members), size=(reps, len(members)))]
+    means = np.empty((reps, n_tasks, n_seats))
+    for task in range(n_tasks):
+        hit = draws == task
+        count = int(hit.sum())
+        if not count:
+            continue
+        for seat in range(n_seats):
+            values = np.asarray(cells[task][seat], np.float64)
+            n = len(values)
+            means[:, :, seat][hit] = values[rng.integers(0, n, size=(count, n))].mean(axis=1)
+    return Bootstrap(draws, means)
+
+
 def _group_statistics(
-    cell_means: np.ndarray, normalizers: np.ndarray
+    cell_means: np.ndarray, references: np.ndarray, floors: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(..., T, S) cell means -> (...,) mean return, normalized mean, IQM (NaN if none valid)."""
+    """(..., T, S) cell means, (..., T) R_ref and R_floor -> (...,) mean return, normalized
+    mean and IQM over the informative tasks (NaN if there is none)."""
     task_means = cell_means.mean(axis=-1)
-    mean_return = task_means.mean(axis=-1)
-    valid = np.asarray(normalizers) > 0
-    if not valid.any():
-        nan = np.full(mean_return.shape, np.nan)
-        return mean_return, nan, nan
-    scores = normalized_scores(task_means[..., valid], np.asarray(normalizers)[valid])
-    return mean_return, scores.mean(axis=-1), interquartile_mean(scores)
+    scores = normalized_scores(task_means, references, floors)
+    valid = np.isfinite(scores)
+    count = valid.sum(axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        normalized = np.where(valid, scores, 0.0).sum(axis=-1) / count
+    normalized = np.where(count > 0, normalized, np.nan)
+    return task_means.mean(axis=-1), normalized, interquartile_mean(scores)
 
 
 def group_stats(
-    returns: np.ndarray,
-    normalizers: np.ndarray,
-    boot_means: np.ndarray,
+    cell_means: np.ndarray,
+    references: np.ndarray,
+    floors: np.ndarray,
+    boot: Bootstrap,
     groups: Mapping[str, Sequence[int]],
     alpha: float = 0.05,
 ) -> dict[str, GroupStats]:
-    """Aggregates with stratified-bootstrap CIs for named groups of tasks.
+    """Aggregates with bootstrap CIs for named groups of tasks.
 
     Args:
-        returns: (T, S, N) episode returns.
-        normalizers: (T,) reference returns (see `normalized_scores`).
-        boot_means: (reps, T, S) from `bootstrap_cell_means(returns)`.
+        cell_means: (T, S) mean return of every (task, seat) cell.
+        references, floors: (T,) `R_ref` and `R_floor` (see `normalized_scores`).
+        boot: resamples of the same cells; with `two_level_bootstrap`, every group must be a
+            union of strata.
         groups: name -> indices of the tasks in that group (e.g. {"all": range(T)}).
         alpha: 1 - confidence level.
 
     Returns:
         name -> GroupStats, in the order of `groups`.
     """
-    cell_means = np.asarray(returns, np.float64).mean(axis=-1)
-    return group_stats_of_means(cell_means, normalizers, boot_means, groups, alpha)
-
-
-def group_stats_of_means(
-    cell_means: np.ndarray,
-    normalizers: np.ndarray,
-    boot_means: np.ndarray,
-    groups: Mapping[str, Sequence[int]],
-    alpha: float = 0.05,
-) -> dict[str, GroupStats]:
-    """`group_stats` from the cell means, for cells of different sizes.
-
-    Args:
-        cell_means: (T, S) mean return of every (task, seat) cell.
-        normalizers: (T,) reference returns.
-        boot_means: (reps, T, S) bootstrap means of the same cells (`bootstrap_ragged_means`
-            reshaped).
-        groups: name -> indices of the tasks in that group.
-        alpha: 1 - confidence level.
-    """
     cell_means = np.asarray(cell_means, np.float64)
-    normalizers = np.asarray(normalizers, np.float64)
+    references = np.asarray(references, np.float64)
+    floors = np.asarray(floors, np.float64)
+    valid = informative(references, floors)
     out = {}
     for name, idx in groups.items():
         idx = np.asarray(list(idx), np.int64)
-        point = _group_statistics(cell_means[idx], normalizers[idx])
-        boot = _group_statistics(boot_means[:, idx], normalizers[idx])
-        cis = [tuple(float(v) for v in percentile_ci(b, alpha)) for b in boot]
+        point = _group_statistics(cell_means[idx], references[idx], floors[idx])
+        drawn = boot.draws[:, idx]
+        resampled = _group_statistics(boot.means[:, idx], references[drawn], floors[drawn])
+        cis = [tuple(float(v) for v in percentile_ci(b, alpha)) for b in resampled]
         out[name] = GroupStats(
             n_tasks=len(idx),
-            n_normalized=int((normalizers[idx] > 0).sum()),
+            n_normalized=int(valid[idx].sum()),
             mean_return=float(point[0]),
             mean_return_ci=cis[0],
             normalized=float(point[1]),
@@ -250,6 +363,41 @@ def group_stats_of_means(
             iqm_ci=cis[2],
         )
     return out
+
+
+def aggregate(
+    cells: Sequence[Sequence[np.ndarray]],
+    references: np.ndarray,
+    floors: np.ndarray,
+    strata: Sequence,
+    groups: Mapping[str, Sequence[int]],
+    ci: str = CI_PARTNERS,
+    reps: int = DEFAULT_REPS,
+    random_state: int = 0,
+    alpha: float = 0.05,
+) -> dict[str, GroupStats]:
+    """`group_stats` of an evaluation's cells with the chosen bootstrap (the evaluator's and the
+    leaderboard's one computation).
+
+    Args:
+        cells: T sequences of S arrays: the episode returns of each (task, seat) cell.
+        references, floors: (T,) `R_ref` and `R_floor`.
+        strata: (T,) stratum of each task (its layout and partner category); informative and
+            uninformative tasks are resampled apart, so every resample scores as many tasks.
+        groups: name -> task indices; each a union of strata.
+        ci: `CI_PARTNERS` (two-level bootstrap) or `CI_EPISODES` (episodes only).
+    """
+    if ci not in CI_METHODS:
+        raise ValueError(f"ci must be one of {CI_METHODS}, got {ci!r}")
+    cell_means = np.array([[np.mean(c) for c in task] for task in cells], np.float64)
+    if ci == CI_EPISODES:
+        boot = episode_bootstrap(cells, reps, random_state)
+    else:
+        valid = informative(references, floors)
+        boot = two_level_bootstrap(
+            cells, [(x, bool(v)) for x, v in zip(strata, valid, strict=True)], reps, random_state
+        )
+    return group_stats(cell_means, references, floors, boot, groups, alpha)
 
 
 @dataclass(frozen=True)

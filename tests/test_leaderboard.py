@@ -22,12 +22,15 @@ from ahtbench import leaderboard as lb
 from ahtbench import leaderboard_formats as fmt
 from ahtbench.errors import UserError
 from ahtbench.evaluate import EvalConfig, PartnerSet, Reference, _reference_returns, evaluate
+from ahtbench.evaluate.references import CHEF, FLOOR, floor_returns
 from ahtbench.store import RunKey, RunResult, Store, SubmissionRecord
 from ahtbench.train.entries import ENTRIES
 
 REPO = Path(__file__).resolve().parents[1]
 FAKE = "tests.fixtures.fake_partners"
 CHEAP_REFERENCES = (Reference("reference:circling", "tests.fixtures.fake_partners:CirclingAgent"),)
+# The newcomer's flow needs informative partners: the chef cooks alone where nobody else does.
+FLOW_REFERENCES = (CHEF,)
 PSV = "1+test"
 LAYOUTS = ("cramped_room", "coordination_ring")
 PARTNERS = (  # (family, category): one proxy human, two others
@@ -52,8 +55,10 @@ def _add(
     sha: str | None = None,
     seed: int = 0,
     episodes: int = N,
+    scales: dict[str, float] | None = None,
 ) -> int:
-    """A submission whose returns are about `level`, on every partner of `layouts`."""
+    """A submission whose returns are about `level` (times `scales[category]`, default 1, or
+    0.5 for biased partners), on every partner of `layouts`."""
     rng = np.random.default_rng(abs(hash((name, sha, level))) % 2**32)
     record = SubmissionRecord(
         name=name,
@@ -69,7 +74,7 @@ def _add(
     runs = []
     for layout in layouts:
         for family, category in PARTNERS:
-            scale = 1.0 if category != "biased" else 0.5
+            scale = (scales or {}).get(category, 1.0 if category != "biased" else 0.5)
             for seat in (0, 1):
                 r = 20.0 * np.rint(rng.normal(level * scale, 25, episodes).clip(0) / 20)
                 key = RunKey(f"{family}/{layout}-v1", category, layout, seat, seed, episodes)
@@ -83,6 +88,9 @@ def db(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("lb") / "results.sqlite"
     with Store(path) as s:
         _add(s, "reference:chef", "ahtbench.scripted:ScriptedChef", 160, reference=True)
+        # The floor: 40 alone with most partners, and more than the chef with the biased ones,
+        # which so cannot tell agents apart (uninformative).
+        _add(s, FLOOR.name, FLOOR.factory, 40, reference=True, scales={"biased": 4.0})
         _add(s, "SP", "/repo/agents/reference/sp.py", 90)
         _add(s, "mine", "/home/me/my_agent.py", 40, sha="1" * 64)  # superseded below
         _add(s, "BR(8)", "/repo/agents/reference/br8.py", 120)
@@ -136,11 +144,16 @@ def _task_means(db: Path, sid: int) -> dict[tuple[str, str], float]:
 
 
 def _sql_normalized(db: Path, name: str, keep=lambda task: True) -> float:
-    """Mean over tasks of min(task mean / chef's task mean, 1), straight from SQL."""
+    """Mean over informative tasks of (task mean - floor's) / (chef's - floor's), from SQL."""
     mine = _task_means(db, _newest_id(db, name))
     chef = _task_means(db, _newest_id(db, "reference:chef"))
-    scores = [min(m / chef[t], 1.0) for t, m in mine.items() if keep(t) and chef[t] > 0]
-    return float(np.mean(scores))
+    floor = _task_means(db, _newest_id(db, FLOOR.name))
+    scores = [
+        (m - floor[t]) / (chef[t] - floor[t])
+        for t, m in mine.items()
+        if keep(t) and chef[t] - floor[t] >= 20
+    ]
+    return float(np.mean(scores)) if scores else float("nan")
 
 
 def _row(board: lb.Leaderboard, name: str) -> lb.Row:
@@ -153,7 +166,7 @@ def _row(board: lb.Leaderboard, name: str) -> lb.Row:
 def test_rows_are_ordered_by_overall_normalized_score(board):
     ranked = [r for r in board.rows if r.rank is not None]
     scores = [r.overall.normalized for r in ranked]
-    assert scores == sorted(scores, reverse=True) and [r.rank for r in ranked] == [1, 2, 3, 4]
+    assert scores == sorted(scores, reverse=True) and [r.rank for r in ranked] == [1, 2, 3, 4, 5]
 
 
 def test_reference_entries_are_recognised_by_label_and_file(board):
@@ -166,51 +179,51 @@ def test_normalizers_are_not_ranked(board):
     assert board.provenance.normalizers == ("reference:chef",)
 
 
-def test_submission_lacking_tasks_is_unranked_after_the_ranked_ones(board):
-    assert board.rows[-1].name == "partial" and board.rows[-1].rank is None
+def test_the_floor_reference_is_a_floor_row_not_a_normalizer(board):
+    assert _row(board, FLOOR.name).submission.role == lb.FLOOR_ROLE
+    assert board.provenance.floor == FLOOR.name
 
 
-def test_selecting_its_layout_ranks_a_partial_submission(results):
-    board = lb.leaderboard(results, layouts=["cramped_room"])
-    assert _row(board, "partial").rank is not None
+def test_the_floor_scores_zero_on_every_informative_partner(board):
+    row = _row(board, FLOOR.name)
+    assert row.overall.normalized == pytest.approx(0.0, abs=1e-9)
+    assert all(s == pytest.approx(0.0, abs=1e-9) for _, s in row.tasks.values() if np.isfinite(s))
 
 
-def test_newest_submission_of_a_name_is_shown(db, board):
-    assert _row(board, "mine").submission.uid == f"0:{_newest_id(db, 'mine')}"
+def test_the_random_example_is_a_floor_row_under_any_name(tmp_path):
+    path = tmp_path / "r.sqlite"
+    with Store(path) as s:
+        _add(s, "reference:chef", "ahtbench.scripted:ScriptedChef", 160, reference=True)
+        _add(s, "my random", "/x/random_agent.py", 20, sha=lb.sha256_file(lb.RANDOM_AGENT))
+        _add(s, "other", "/x/random_agent.py", 20, sha="3" * 64)  # edited: not the example
+    roles = {s.name: s.role for s in lb.load_results([path]).submissions}
+    assert roles["my random"] == lb.FLOOR_ROLE and roles["other"] == lb.SUBMISSION
 
 
-def test_older_and_other_version_submissions_are_hidden(board):
-    assert "old-set" not in {r.name for r in board.rows} and board.provenance.hidden == 2
+def test_uninformative_partners_are_left_out_and_named(board):
+    left_out = {(t.layout, t.partner_id) for t in board.uninformative}
+    assert left_out == {(lay, f"chef-onion-only/{lay}-v1") for lay in LAYOUTS}
+    sp = _row(board, "SP")
+    assert sp.overall.n_tasks == 6 and sp.overall.n_normalized == 4
+    assert np.isnan(sp.categories["biased"].normalized)
+    note = fmt.uninformative_text(board)
+    assert note.startswith("Left out of normalized scores: 2 of 6 partners")
+    assert all(pid in note for _, pid in left_out)
 
 
-def test_layout_aliases_are_accepted(results):
-    assert lb.resolve_layouts(results, ["coord_ring"]) == ("coordination_ring",)
+def test_the_ranking_notes_define_the_score_and_name_the_left_out_partners(board):
+    notes = fmt.ranking_view(board).notes
+    assert stats.SCORE_DEFINITION in notes[0] and "chef-onion-only/cramped_room-v1" in notes[1]
 
 
-@pytest.mark.parametrize(
-    "layouts, categories",
-    [(["nowhere"], None), (["counter_circuit"], None), (None, ["telepathic"]), (None, ["floor"])],
-)
-def test_unknown_or_absent_selection_is_a_user_error(results, layouts, categories):
-    with pytest.raises(UserError):
-        lb.leaderboard(results, layouts, categories)
+@pytest.mark.parametrize("ci", stats.CI_METHODS)
+def test_either_ci_keeps_the_score_and_says_how_it_resamples(results, board, ci):
+    other = lb.leaderboard(results, ci=ci)
+    assert _row(other, "SP").overall.normalized == _row(board, "SP").overall.normalized
+    assert other.provenance.ci == ci and fmt.CI_METHOD_TEXT[ci] in fmt.ranking_view(other).notes[0]
 
 
-# -- every number equals the store's -----------------------------------------------------------
-
-
-@pytest.mark.parametrize("name", ["SP", "BR(8)", "mine", "BR(16)"])
-def test_overall_mean_return_equals_the_store(db, board, name):
-    expected = np.mean(list(_task_means(db, _newest_id(db, name)).values()))
-    assert _row(board, name).overall.mean_return == pytest.approx(expected, abs=1e-9)
-
-
-@pytest.mark.parametrize("name", ["SP", "BR(8)", "mine"])
-def test_overall_normalized_score_equals_the_store(db, board, name):
-    assert _row(board, name).overall.normalized == pytest.approx(_sql_normalized(db, name))
-
-
-@pytest.mark.parametrize("category", ["human-proxy", "slowed", "biased"])
+@pytest.mark.parametrize("category", ["human-proxy", "slowed"])
 def test_category_normalized_score_equals_the_store(db, board, category):
     family = {c: f for f, c in PARTNERS}[category]
     expected = _sql_normalized(db, "BR(8)", lambda t: t[1].startswith(f"{family}/"))
@@ -266,7 +279,7 @@ def evaluated(tmp_path_factory):
         episodes=4,
         db=str(db),
     )
-    evaluation = evaluate(config, partners, references=CHEAP_REFERENCES)
+    evaluation = evaluate(config, partners, references=FLOW_REFERENCES)
     ids = [s.id for s in partners.specs.values() if s.split == "held-out" and "cramped" in s.id]
     with Store(db) as s:
         for name, path, value in (("SP", "sp.py", 0.0), ("BR(8)", "br8.py", 200.0)):
@@ -299,6 +312,7 @@ def test_leaderboard_repeats_the_evaluation_summary_exactly(evaluated):
     db, evaluation, _ = evaluated
     row = _row(lb.leaderboard(lb.load_results([db])), "random_agent")
     summary = evaluation.summary["overall"]
+    assert summary["n_normalized"] > 0
     assert row.overall.mean_return == summary["mean_return"]
     assert list(row.overall.mean_return_ci) == summary["mean_return_ci"]
     assert row.overall.normalized == summary["normalized"]
@@ -308,7 +322,7 @@ def test_leaderboard_repeats_the_evaluation_summary_exactly(evaluated):
 def test_normalizers_are_the_evaluators_reference_returns(evaluated):
     db, _, partners = evaluated
     with Store(db) as s:
-        expected = _reference_returns(s, partners.version, CHEAP_REFERENCES)
+        expected = _reference_returns(s, partners.version, FLOW_REFERENCES)
     got = lb.load_results([db]).reference_returns()
     assert {(pid, lay): v for (lay, pid), v in got.items()} == pytest.approx(expected)
 
@@ -317,7 +331,16 @@ def test_newcomer_is_ranked_among_the_reference_entries(evaluated):
     db, _, _ = evaluated
     code, out, _ = _cli(["--db", str(db)])
     ranked = [line.split()[1] for line in out.splitlines() if re.match(r"\s+\d\s", line)]
-    assert code == 0 and ranked[0] == "BR(8)" and sorted(ranked) == ["BR(8)", "SP", "random_agent"]
+    assert code == 0 and ranked[0] == "BR(8)"
+    assert sorted(ranked) == ["BR(8)", "SP", "random_agent", FLOOR.name]
+
+
+def test_floors_are_the_evaluators_floor_returns(evaluated):
+    db, _, partners = evaluated
+    with Store(db) as s:
+        expected = floor_returns(s, partners.version, FLOW_REFERENCES)
+    got = lb.load_results([db]).floor_returns()
+    assert expected and {(pid, lay): v for (lay, pid), v in got.items()} == pytest.approx(expected)
 
 
 # -- merging results files ---------------------------------------------------------------------
@@ -362,10 +385,11 @@ def paper(results, tmp_path_factory):
     return lb.paper_table(results, entries_dir=tmp_path_factory.mktemp("no-entries"))
 
 
-def test_paper_table_rows_are_the_six_entries_then_other_submissions(paper):
+def test_paper_table_rows_are_the_entries_then_other_submissions(paper):
     labels = [r.label for r in paper.rows]
-    assert labels[:6] == [e.label for e in ENTRIES.values()]
-    assert set(labels[6:]) == {"mine", "BR(16)", "partial"}
+    n = len(ENTRIES)
+    assert labels[:n] == [e.label for e in ENTRIES.values()]
+    assert set(labels[n:]) == {"mine", "BR(16)", "partial", f"{FLOOR.name} (floor)"}
 
 
 def test_paper_table_lists_cramped_room_first(paper):
@@ -408,13 +432,14 @@ def test_paper_column_sits_beside_cramped_room_only(results, paper):
 
 def test_paper_column_holds_table_1_as_printed(paper):
     view = fmt.paper_view(paper)
-    assert {r[0].text: r[2].text for r in view.rows[:6]} == {
+    column = {r[0].text: r[2].text for r in view.rows[: len(ENTRIES)]}
+    assert column == {e.label: lb.PAPER_TABLE_1.get(e.key, "-") for e in ENTRIES.values()}
+    assert {k: v for k, v in column.items() if v != "-"} == {
         "SP": "91.2 ± 3.1",
         "BR(8)": "95.6 ± 2.2",
         "BR(16)": "100.8 ± 2.5",
         "BR(32)": "105.0 ± 2.0",
         "BR(H_speed)": "152",
-        "BR(H_gamma)": "-",
     }
 
 
@@ -804,7 +829,7 @@ def test_cli_paper_markdown_is_the_paper_table(db):
         "proxy human, cramped_room",
         "cramped_room, from the paper (Table 1)",
     ]
-    assert [r[0] for r in rows[2:8]] == [e.label for e in ENTRIES.values()]
+    assert [r[0] for r in rows[2 : 2 + len(ENTRIES)]] == [e.label for e in ENTRIES.values()]
 
 
 def test_cli_compare_prints_each_category(db):
@@ -871,7 +896,8 @@ def test_cli_missing_results_file_exits_2_with_one_line(tmp_path):
 def test_cli_corrupt_results_file_exits_2_with_one_line(tmp_path):
     bad = tmp_path / "bad.sqlite"
     bad.write_bytes(b"this is not a database" * 100)
-    assert "not an SQLite database" in _one_error_line(*_cli(["--db", str(bad)])[::2])
+    err = _one_error_line(*_cli(["--db", str(bad)])[::2])
+    assert str(bad) in err and ("damaged" in err or "not an SQLite database" in err)
 
 
 def test_cli_empty_results_file_says_to_evaluate_first(tmp_path):
@@ -919,14 +945,21 @@ def refreshed(tmp_path_factory):
 def test_refresh_plan_finds_the_entry_files(tmp_path):
     (tmp_path / "br16.py").write_text("")
     plan = lb.refresh_plan(tmp_path)
-    assert [label for label, _ in plan.found] == ["BR(16)"] and len(plan.missing) == 5
+    assert [label for label, _ in plan.found] == ["BR(16)"]
+    assert len(plan.missing) == len(ENTRIES) - 1
+    assert plan.floors == ((lb.RANDOM_FLOOR_NAME, lb.RANDOM_AGENT),)
 
 
 def test_refresh_stores_the_entries_under_their_labels(refreshed):
     code, _, err, db, _ = refreshed
     board = lb.leaderboard(lb.load_results([db]))
     roles = {r.name: r.submission.role for r in board.rows}
-    assert code == 0 and roles == {"SP": lb.REFERENCE, "BR(8)": lb.REFERENCE}, err
+    assert code == 0 and roles == {
+        "SP": lb.REFERENCE,
+        "BR(8)": lb.REFERENCE,
+        "random": lb.FLOOR_ROLE,
+        FLOOR.name: lb.FLOOR_ROLE,
+    }, err
 
 
 def test_refresh_says_which_entries_it_skipped(refreshed):

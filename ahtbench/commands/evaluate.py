@@ -49,12 +49,14 @@ def register(subparsers) -> None:
             p.add_argument(f"--{f.name}", action="store_true", help=help_text)
         else:
             default = f.default
+            choices = f.metadata.get("choices")
             p.add_argument(
                 f"--{f.name.replace('_', '-')}",
                 dest=f.name,
                 type=_option_type(hints[f.name]),
                 default=default,
-                metavar=f.metadata.get("metavar", f.name.upper()),
+                choices=choices,
+                metavar=None if choices else f.metadata.get("metavar", f.name.upper()),
                 help=f"{help_text}"
                 + ("" if "default" in help_text or default is None else f" (default: {default})"),
             )
@@ -125,6 +127,20 @@ def _ci(ci: list, digits: int) -> str:
     return f"{_fmt(ci[0], digits)}–{_fmt(ci[1], digits)}"
 
 
+CI_TITLE = {
+    "partners": "resampling partners within each layout and category, then episodes",
+    "episodes": "resampling episodes only",
+}
+
+
+def _uninformative_text(left_out: list[dict]) -> str:
+    """The sentence that counts and names the partners left out of normalized scores."""
+    if not left_out:
+        return "Every partner is informative."
+    names = ", ".join(t["partner_id"] for t in left_out)
+    return f"Left out of normalized scores ({len(left_out)} partners): {names}."
+
+
 def summary_tables(evaluation: Evaluation) -> tuple[Table, Table]:
     """(mean return by partner category x layout, scores by category with 95% CIs)."""
     s = evaluation.summary
@@ -148,11 +164,13 @@ def summary_tables(evaluation: Evaluation) -> tuple[Table, Table]:
             style="bold" if name == "all" else None,
         )
     scores = Table(
-        title="scores over partners, with 95% stratified bootstrap CIs",
+        title=f"scores over partners, with 95% bootstrap CIs ({CI_TITLE.get(s['ci'], s['ci'])})",
         title_justify="left",
         box=box.SIMPLE_HEAD,
-        caption="n: partners; norm.: min(return / reference return, 1) per partner, "
-        "averaged; IQM: interquartile mean of the normalized scores",
+        caption=f"n: informative / all partners; norm.: {s['normalizer']}; averaged over the "
+        "informative "
+        "partners; IQM: interquartile mean of the same scores. "
+        + _uninformative_text(s["uninformative"]),
         caption_justify="left",
     )
     for column in ("category", "n", "return", "CI", "norm.", "CI", "IQM", "CI"):
@@ -160,7 +178,7 @@ def summary_tables(evaluation: Evaluation) -> tuple[Table, Table]:
     for name, g in rows:
         scores.add_row(
             name,
-            str(g["n_tasks"]),
+            f"{g['n_normalized']}/{g['n_tasks']}",
             _fmt(g["mean_return"]),
             _ci(g["mean_return_ci"], 1),
             _fmt(g["normalized"], 2),

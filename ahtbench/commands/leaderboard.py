@@ -11,6 +11,7 @@ from rich.console import Console
 
 from ahtbench import leaderboard as lb
 from ahtbench import leaderboard_formats as fmt
+from ahtbench import stats
 from ahtbench.backends import add_backend_arguments, backend_from_args
 from ahtbench.errors import UserError
 
@@ -21,8 +22,10 @@ def register(subparsers) -> None:
         help="rank every evaluated agent by normalized score; paper-style table; compare two",
         description="Rank the agents in results files by their overall normalized score (95% "
         "CIs), with columns per partner category and layout, as a terminal table, Markdown, "
-        "CSV, LaTeX or a static HTML page with plots. The six reference entries "
-        "(agents/reference) are marked; any other submission is ranked among them. The tables "
+        "CSV, LaTeX or a static HTML page with plots. The reference entries "
+        "(agents/reference) are marked, and so are two floor rows (the always-stay agent and "
+        "the random example agent), which show where doing nothing lands; any other "
+        "submission is ranked among them. The tables "
         "are a function of the results files alone (and, for training cost and learning "
         "curves, of the entries' manifests).",
         epilog="Newcomer flow: `ahtbench evaluate agents/examples/random_agent.py`, then "
@@ -45,6 +48,13 @@ def register(subparsers) -> None:
         nargs="+",
         metavar="CATEGORY",
         help="only partners of these categories, e.g. human-proxy slowed (default: all)",
+    )
+    p.add_argument(
+        "--ci",
+        choices=stats.CI_METHODS,
+        default=stats.CI_PARTNERS,
+        help="what the 95%% CIs of the scores resample: partners (within each layout and "
+        "category, then their episodes; the default) or episodes only (the partners stay)",
     )
     p.add_argument(
         "--format",
@@ -79,8 +89,10 @@ def register(subparsers) -> None:
     mode.add_argument(
         "--refresh",
         action="store_true",
-        help="re-evaluate the six reference entries (agents/reference/<key>.py, skipping "
-        "missing ones) into leaderboard/results.sqlite, then regenerate leaderboard/",
+        help="re-evaluate the reference entries (agents/reference/<key>.py, skipping "
+        "missing ones) and the random example agent (a floor row) into "
+        "leaderboard/results.sqlite, adding the chef and floor reference runs it lacks, then "
+        "regenerate leaderboard/",
     )
     p.add_argument(
         "--entries",
@@ -134,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
         view = fmt.paper_view(paper)
         return _emit_single(view, fmt.paper_csv(paper), formats, out_dir, out, err)
 
-    board = lb.leaderboard(results, args.layouts, args.categories)
+    board = lb.leaderboard(results, args.layouts, args.categories, ci=args.ci)
     needs_paper = any(f != "terminal" for f in formats)
     paper = lb.paper_table(results, args.layouts, args.entries) if needs_paper else None
     curves = lb.learning_curves(board.layouts, args.entries) if needs_paper else {}
@@ -165,7 +177,7 @@ def _refresh(plan: lb.RefreshPlan, db: Path, args: argparse.Namespace, err: Cons
 
     if not plan.found:
         lb.refresh(plan, db)  # raises the UserError that says what is missing
-    for label, path in plan.found:
+    for label, path in plan.agents:
         err.print(f"evaluating {label} ({path}) into {db}", highlight=False)
         columns = (
             TextColumn("{task.description}"),

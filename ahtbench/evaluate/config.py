@@ -6,6 +6,7 @@ import os
 from dataclasses import dataclass, field
 
 from ahtbench.sandbox import Limits
+from ahtbench.stats import CI_METHODS, CI_PARTNERS
 
 # returns of one (partner, layout, seat) have a median standard deviation of 28 points with the
 # bundled behaviour-cloned MLP (9 with the scripted chef), so the 95% CI of a typical (median)
@@ -97,6 +98,14 @@ class EvalConfig:
         },
     )
     db: str = field(default=DEFAULT_DB, metadata={"metavar": "PATH", "help": "SQLite results file"})
+    ci: str = field(
+        default=CI_PARTNERS,
+        metadata={
+            "choices": CI_METHODS,
+            "help": "what the 95%% CIs of the scores resample: partners (within each layout "
+            "and category, then their episodes) or episodes only (the partners stay)",
+        },
+    )
     json: str | None = field(
         default=None, metadata={"metavar": "PATH", "help": "also write a JSON summary here"}
     )

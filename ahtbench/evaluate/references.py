@@ -7,6 +7,7 @@ evaluated with ``--reference``), whose best return with a partner is `R_ref`.
 
 from __future__ import annotations
 
+import hashlib
 import importlib
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -45,6 +46,9 @@ class Reference:
 CHEF = Reference("reference:chef", "ahtbench.scripted:ScriptedChef")
 FLOOR = Reference("reference:floor", "ahtbench.evaluate.floor:AlwaysStay", floor=True)
 REFERENCES = (CHEF, FLOOR)
+# R_ref and R_floor are rounded to this many decimals, so that SQL's average here and the
+# leaderboard's mean of seat means (equal up to float rounding) give the same scores.
+NORMALIZER_DIGITS = 9
 
 
 def with_floor(references: Sequence[Reference]) -> tuple[Reference, ...]:
@@ -53,14 +57,27 @@ def with_floor(references: Sequence[Reference]) -> tuple[Reference, ...]:
     return references if any(r.floor for r in references) else (*references, FLOOR)
 
 
+def _code_sha256(module) -> str:
+    """sha256 of a reference's code: its module's file, or every source file (.py, .c) of its
+    package, so that a change anywhere in the chef's package counts as new reference code."""
+    path = Path(module.__file__).resolve()
+    if path.name != "__init__.py":
+        return sha256_file(path)
+    digest = hashlib.sha256()
+    for source in sorted(path.parent.rglob("*")):
+        if source.suffix in (".py", ".c") and source.is_file():
+            digest.update(f"{source.relative_to(path.parent).as_posix()}\0".encode())
+            digest.update(bytes.fromhex(sha256_file(source)))
+    return digest.hexdigest()
+
+
 def _reference_record(reference: Reference, partner_set_version: str) -> SubmissionRecord:
     module = importlib.import_module(reference.factory.partition(":")[0])
-    path = str(Path(module.__file__).resolve())
     return SubmissionRecord(
         name=reference.name,
         kind="reference",
         path=reference.factory,
-        sha256=sha256_file(path),
+        sha256=_code_sha256(module),
         inputs={},
         ahtbench_version=__version__,
         partner_set_version=partner_set_version,
@@ -87,7 +104,7 @@ def _reference_means(
         (partner_set_version, __version__),
     )
     return [
-        (name, partner_id, layout, float(mean))
+        (name, partner_id, layout, round(float(mean), NORMALIZER_DIGITS))
         for partner_id, layout, kind, name, fingerprint, mean, seats in rows
         if seats == 2 and not (kind == "reference" and current.get(name) != fingerprint)
     ]

@@ -22,6 +22,8 @@ from ahtbench.evaluate.references import (
     Reference,
     _reference_record,
     _reference_returns,
+    floor_returns,
+    with_floor,
 )
 from ahtbench.evaluate.summary import summarize
 from ahtbench.evaluate.workers import Task, _Players, play_tasks, submission_files
@@ -185,7 +187,7 @@ def evaluate(
                         files,
                     )
                 )
-            summary = summarize(store, sub_id, pairs, partner_set.version, references)
+            summary = summarize(store, sub_id, pairs, partner_set.version, references, ci=config.ci)
             summary["seed"] = config.seed
             summary["isolation"] = config.isolation
     finally:
@@ -270,11 +272,13 @@ def _run_tasks(
 def _reference_tasks(
     store: Store, partner_set: PartnerSet, specs: list, references: Sequence[Reference]
 ) -> list[Task]:
-    """Reference tasks (one per reference and layout) for every (partner, layout) that has no
-    reference result yet."""
-    have = _reference_returns(store, partner_set.version, references)
+    """Reference tasks: the floor for every (partner, layout) without a floor result yet, the
+    other references for every (partner, layout) without a (non-floor) reference result yet."""
+    have_ref = _reference_returns(store, partner_set.version, references)
+    have_floor = floor_returns(store, partner_set.version, references)
     tasks = []
-    for reference in references:
+    for reference in with_floor(references):
+        have = have_floor if reference.floor else have_ref
         missing = [
             Pair(
                 s.id,

@@ -7,10 +7,16 @@ from dataclasses import asdict
 
 import numpy as np
 
-from ahtbench import __version__
+from ahtbench import __version__, stats
 from ahtbench.evaluate.config import BOOTSTRAP_REPS, STATS_SEED
 from ahtbench.evaluate.pairs import Pair
-from ahtbench.evaluate.references import REFERENCES, Reference, _reference_returns
+from ahtbench.evaluate.references import (
+    REFERENCES,
+    Reference,
+    _reference_returns,
+    floor_returns,
+    with_floor,
+)
 from ahtbench.overcooked.layouts import LAYOUTS
 from ahtbench.store import Store
 
@@ -23,17 +29,25 @@ def summarize(
     references: Sequence[Reference] = REFERENCES,
     reps: int = BOOTSTRAP_REPS,
     random_state: int = STATS_SEED,
+    ci: str = stats.CI_PARTNERS,
 ) -> dict:
     """The JSON-ready summary of a submission's results on `pairs`: a function of the store.
 
-    Returns:
-        dict with "cells" (one per partner, layout, seat: mean, se, 95% bootstrap CI), "tasks"
-        (one per partner and layout: mean return, reference return, normalized score), and
-        "overall", "categories", "layouts" (mean return, normalized mean, IQM, each with a 95%
-        stratified bootstrap CI), plus provenance.
-    """
-    from ahtbench import stats
+    Scores are computed here, from the stored episodes and the stored reference and floor runs,
+    so results stored before a change of the score are re-scored without replaying them.
 
+    Args:
+        ci: how the aggregates' CIs resample: `stats.CI_PARTNERS` (partners within each
+            layout and category, then episodes) or `stats.CI_EPISODES` (episodes only).
+
+    Returns:
+        dict with "cells" (one per partner, layout, seat: mean, se, 95% bootstrap CI over its
+        episodes), "tasks" (one per partner and layout: mean return, reference and floor return,
+        normalized score, informative or not), "uninformative" (the tasks left out of normalized
+        scores), and "overall", "categories", "layouts" (mean return, normalized mean, IQM,
+        each with a 95% bootstrap CI), plus provenance and the score's definition
+        ("normalizer").
+    """
     df = store.episodes([submission_id])
     keys = {(p.partner_id, p.layout, p.seed, p.episodes) for p in pairs}
     df = df[[k in keys for k in zip(df.partner_id, df.layout, df.seed, df.episodes, strict=True)]]
@@ -48,8 +62,12 @@ def summarize(
         counts[t, seat] = len(group)
     if (counts != n).any():
         raise RuntimeError("the store lacks finished runs for some pairs of this evaluation")
+    references = with_floor(references)
     refs = _reference_returns(store, partner_set_version, references)
+    floor_refs = floor_returns(store, partner_set_version, references)
     normalizers = np.array([refs.get((p.partner_id, p.layout), np.nan) for p in order])
+    floors = np.array([floor_refs.get((p.partner_id, p.layout), np.nan) for p in order])
+    informative = stats.informative(normalizers, floors)
     boot = stats.bootstrap_cell_means(returns, reps, random_state)
     cells = stats.cell_stats(returns, boot)
     groups = {"all": range(len(order))}
@@ -67,9 +85,18 @@ def summarize(
         for lay in layouts
     }
     groups = {k: v for k, v in groups.items() if len(v)}
-    agg = stats.group_stats(returns, normalizers, boot, groups)
+    agg = stats.aggregate(
+        [list(r) for r in returns],
+        normalizers,
+        floors,
+        [(p.layout, p.category) for p in order],
+        groups,
+        ci,
+        reps,
+        random_state,
+    )
     task_means = returns.mean(axis=(1, 2))
-    scores = stats.normalized_scores(task_means, normalizers)
+    scores = stats.normalized_scores(task_means, normalizers, floors)
 
     def clean(x):
         return None if x is None or (isinstance(x, float) and not np.isfinite(x)) else x
@@ -94,8 +121,19 @@ def summarize(
         "partner_set_version": partner_set_version,
         "episodes_per_seat": n,
         "layouts": layouts,
-        "normalizer": "best mean return (both seats) of any reference entry with the partner "
-        "on the layout; normalized score = min(mean return / normalizer, 1)",
+        "normalizer": stats.SCORE_DEFINITION,
+        "ci": ci,
+        "min_gap": stats.MIN_GAP,
+        "uninformative": [
+            {
+                "partner_id": p.partner_id,
+                "layout": p.layout,
+                "reference_return": clean(float(normalizers[t])),
+                "floor_return": clean(float(floors[t])),
+            }
+            for t, p in enumerate(order)
+            if not informative[t]
+        ],
         "overall": group_dict(agg["all"]),
         "categories": {c: group_dict(agg[f"category:{c}"]) for c in categories},
         "by_layout": {lay: group_dict(agg[f"layout:{lay}"]) for lay in layouts},
@@ -110,6 +148,8 @@ def summarize(
                 "seed": p.seed,
                 "mean_return": float(task_means[t]),
                 "reference_return": clean(float(normalizers[t])),
+                "floor_return": clean(float(floors[t])),
+                "informative": bool(informative[t]),
                 "normalized": clean(float(scores[t])),
             }
             for t, p in enumerate(order)
