@@ -95,3 +95,32 @@ def test_bench_evaluate_refuses_zero_episodes(capsys):
 
     assert main(["bench", "evaluate", "--episodes", "0"]) == 2
     assert "must be positive" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("layout", ["cramped_room", "counter_circuit"])
+def test_scripted_chef_act_on_1024_games(benchmark, layout):
+    """One act call of the chef at B = 1024 on observations of chef-and-chef play (the rate in
+    agent-steps/s is 1024 / the median; extra_info has it)."""
+    from ahtbench.scripted import ScriptedChef
+
+    games = 1024
+    chef, partner = ScriptedChef(layout), ScriptedChef(layout)
+    state = engine.reset(LAYOUTS[layout], games, 0)
+    chef.reset(games, 1)
+    partner.reset(games, 2)
+    seen = []
+    for t in range(120):  # pots at every stage, items in hands and on counters
+        obs = observe(state)
+        if t % 10 == 9:
+            seen.append(obs[0])
+        actions = np.stack([chef.act(obs[0]), partner.act(obs[1])], axis=1)
+        state, *_ = engine.step(state, actions)
+    calls = iter(range(1 << 62))
+
+    def one_act():
+        return chef.act(seen[next(calls) % len(seen)])
+
+    actions = benchmark(one_act)
+    if benchmark.stats:
+        benchmark.extra_info["agent_steps_per_s"] = games / benchmark.stats.stats.median
+    assert actions.shape == (games,) and ((0 <= actions) & (actions < 6)).all()

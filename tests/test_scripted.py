@@ -218,3 +218,79 @@ def test_two_chefs_reach_the_acceptance_return_over_100_episodes_in_both_seats(n
         returns = play(name, ScriptedChef(name), ScriptedChef(name), 100, seed).returns
         mean, _ = mean_ci95(returns)
         assert mean >= target
+
+
+# --- the C chef decides as the numpy chef ------------------------------------------------------
+
+CUSTOM_GRIDS = {
+    "one_pot": "XXPXX\nO1 2O\nX   X\nXDXSX\n",
+    "two_rooms": "XXXPXXXX\nO1  X 2X\nX   X  D\nX      S\nXXPXXXXX\n",
+}
+
+
+def _c_and_numpy_agree(layout, make, n_games=16, seed=0):
+    """Play whole episodes with the C chef in seat 0 (a C chef beside it) and feed the numpy
+    chef the same observations: True when every action of every step matches."""
+    fast, slow, partner = make(True), make(False), ScriptedChef(layout)
+    state = engine.reset(layout, n_games, seed)
+    fast.reset(n_games, seed + 1)
+    slow.reset(n_games, seed + 1)
+    partner.reset(n_games, seed + 2)
+    obs = observe(state)
+    for _ in range(engine.HORIZON):
+        actions = fast.act(obs[0])
+        if not np.array_equal(actions, slow.act(obs[0])):
+            return False
+        state, *_ = engine.step(state, np.stack([actions, partner.act(obs[1])], axis=1))
+        observe(state, out=obs)
+    return True
+
+
+def _chef_variants():
+    from ahtbench.partners import REGISTRY
+
+    return sorted(s.id for s in REGISTRY.select() if s.factory.startswith("ahtbench.biases:chef"))
+
+
+@pytest.mark.parametrize("partner_id", _chef_variants())
+def test_c_chef_decides_as_the_numpy_chef_in_every_registered_variant(partner_id, monkeypatch):
+    from ahtbench.partners import REGISTRY
+    from ahtbench.scripted import native_chef
+
+    spec = REGISTRY.get_spec(partner_id)
+    real_library = native_chef.library
+
+    def make(c: bool):
+        monkeypatch.setattr(native_chef, "library", real_library if c else lambda: None)
+        agent = spec.make()
+        monkeypatch.setattr(native_chef, "library", real_library)
+        return agent
+
+    assert _c_and_numpy_agree(LAYOUTS[spec.layout], make)
+
+
+@pytest.mark.parametrize("grid", sorted(CUSTOM_GRIDS))
+@pytest.mark.parametrize(
+    "config",
+    [
+        ChefConfig(),
+        ChefConfig(preference="put-onion-everywhere"),
+        ChefConfig(horizon=3, anticipate=False),
+        ChefConfig(latency=2, patience=1),
+    ],
+    ids=["chef", "scatterer", "myopic", "late"],
+)
+def test_c_chef_decides_as_the_numpy_chef_on_custom_grids(grid, config):
+    from ahtbench.overcooked.layouts import parse_grid
+
+    layout = parse_grid(CUSTOM_GRIDS[grid], grid)
+    assert _c_and_numpy_agree(layout, lambda c: ScriptedChef(layout, config, native=c))
+
+
+def test_chef_runs_its_c_step_where_a_c_compiler_exists():
+    import os
+    import shutil
+
+    from ahtbench.scripted import implementation
+
+    assert implementation() == "c" or shutil.which(os.environ.get("CC", "cc")) is None

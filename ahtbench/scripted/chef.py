@@ -1,53 +1,27 @@
-"""The scripted chef: a sub-task planner that reads only the observation and walks shortest paths.
-
-Every step the chef decodes its seat's 26-channel observation (`decode`; the layout gives only the
-static tiles), picks one target tile per game and walks there by per-layout BFS tables,
-interacting once it faces the target. The target is the cheapest useful sub-task:
-
-* empty hands: fetch an onion while pots still miss onions, a plate while a soup cooks or is
-  ready (timed to meet the soup), or a soup left on a counter;
-* an onion goes into the fullest pot that still takes onions; a plate goes to a ready pot, else
-  waits at the cooking pot that will be ready first; a soup goes to a serving spot;
-* an item with no use right now goes on the nearest free counter; an item whose use this player
-  cannot reach at all (forced_coordination's left side) goes on a counter the partner can reach
-  (a hand-off), and a player picks useful items up from counters.
-
-The chef anticipates an active partner: an onion or plate in the partner's hands counts as on its
-way (but not from a partner that has not moved for a while, or has carried it for long).
-
-Moving around the partner: the chef plans with tables in which the partner's cell is blocked
-(precomputed for every cell, so this stays a table lookup). When both would give way in a
-corridor they would both turn back forever, so only one does (the one carrying the less advanced
-item); a chef whose only way is through the partner waits a few steps, then walks up to it; and a
-chef blocked `patience` times takes a random sidestep. An idle chef next to its partner steps
-aside now and then, since it may stand on the one cell the partner needs.
-
-Everything is vectorised over the batch (no Python loop over games); the state kept between
-steps is a few (B,) arrays. `ChefConfig` holds the bias parameters (myopic horizon, anticipation,
-sub-task preference, known latency) that `ahtbench.biases` builds its chef variants from.
-"""
+"""`ScriptedChef`: the scripted chef as an `Agent` (see `ahtbench.scripted` for what it does)."""
 
 from __future__ import annotations
 
-import functools
-from collections import deque
-from dataclasses import dataclass, replace
-from enum import IntEnum, StrEnum
+from dataclasses import replace
 
 import numpy as np
 
-from ahtbench.overcooked.engine import DIRECTION_XY, ONIONS_PER_SOUP, Action, Item
-from ahtbench.overcooked.layouts import Layout, Tile, get_layout
+from ahtbench.overcooked.engine import ONIONS_PER_SOUP, Action
+from ahtbench.overcooked.layouts import Layout, get_layout
 from ahtbench.overcooked.observe import N_CHANNELS
-from ahtbench.overcooked.paths import UNREACHABLE, path_tables
+from ahtbench.overcooked.paths import UNREACHABLE
+from ahtbench.scripted import native_chef
+from ahtbench.scripted.config import _SCATTERED, ChefConfig, Preference
+from ahtbench.scripted.scene import (
+    _NOTHING,
+    _ONION_ITEM,
+    _PLATE_ITEM,
+    _SOUP_ITEM,
+    Scene,
+    decode,
+)
+from ahtbench.scripted.tables import _N_KINDS, _THROUGH_PARTNER, _Kind, chef_tables
 
-# Observation channels the chef reads (see `ahtbench.overcooked.observe`).
-_SELF, _OTHER, _SELF_FACING, _OTHER_FACING = 0, 1, 2, 6
-_EMPTY_COUNTER, _POT_ONIONS, _COOK_TIME, _SOUP, _PLATE, _ONION = 11, 16, 20, 21, 22, 23
-
-# Extra cost of a path through the partner's cell, used only where no path around it exists: any
-# other sub-task is preferred, and a myopic chef does not see such a target at all.
-_THROUGH_PARTNER = 1000
 _NO_TASK = 1 << 20
 # A partner that has neither moved nor changed what it holds for this many steps is inactive:
 # the chef stops counting on it and plans around it (an idle partner would otherwise stall it).
@@ -61,302 +35,35 @@ _DETOUR_STEPS = 4
 _MOVES = np.array([Action.UP, Action.DOWN, Action.RIGHT, Action.LEFT], np.int64)
 # A plate fetch starts this many steps before the soup is done (about one walk pot -> plates).
 _PLATE_LEAD = 6
-# Plain ints: IntEnum attribute lookups cost microseconds each, and act runs every step.
-_NOTHING, _ONION_ITEM, _PLATE_ITEM, _SOUP_ITEM = (int(i) for i in Item)
 _STAY, _INTERACT = int(Action.STAY), int(Action.INTERACT)
-
-
-class _Kind(IntEnum):
-    """What the chef may interact with in a cell; a counter's kind says what lies on it."""
-
-    OTHER = 0  # floor, and pots (handled apart)
-    ONION_PILE = 1
-    PLATE_PILE = 2
-    POT = 3
-    SERVING = 4
-    COUNTER = 5  # COUNTER + Item: a counter carrying that item
-    COUNTER_ONION = 6
-    COUNTER_PLATE = 7
-    COUNTER_SOUP = 8
-
-
-_N_KINDS = len(_Kind)
-
-
-class Preference(StrEnum):
-    """Which sub-tasks a chef takes on (HSP's scripted policy families plus the full chef)."""
-
-    ALL = "all"
-    ONION_ONLY = "onion-only"  # fetch onions and fill pots, nothing else
-    DISH_ONLY = "dish-only"  # fetch plates, take soups out of pots, serve
-    PUT_ONION_EVERYWHERE = "put-onion-everywhere"  # fetch onions and drop them on random counters
-    PUT_DISH_EVERYWHERE = "put-dish-everywhere"  # fetch plates and drop them on random counters
-
-
-_SCATTERED = {
-    Preference.PUT_ONION_EVERYWHERE: _ONION_ITEM,
-    Preference.PUT_DISH_EVERYWHERE: _PLATE_ITEM,
-}
-
-
-@dataclass(frozen=True)
-class ChefConfig:
-    """Bias parameters of a scripted chef.
-
-    Attributes:
-        preference: the sub-tasks it takes on.
-        horizon: myopia: only sub-tasks whose target is at most this many steps away are seen;
-            with none in sight the chef wanders at random. None sees the whole kitchen.
-        anticipate: count onions and plates in an active partner's hands as on their way (so
-            the chef fetches what is still missing, and a plate for the pot the partner's onion
-            will fill). Myopic chefs do not anticipate.
-        patience: consecutive steps blocked by the partner before a random sidestep.
-        latency: how many steps late the chef's observations are (set together with the
-            `ahtbench.biases.delayed` wrapper). Like a person who knows their reaction time, it
-            dead-reckons its own cell and facing from the actions it took since, and does not
-            press interact again before the first press can show.
-    """
-
-    preference: Preference = Preference.ALL
-    horizon: int | None = None
-    anticipate: bool = True
-    patience: int = 2
-    latency: int = 0
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "preference", Preference(self.preference))
-        if self.horizon is not None and self.horizon < 0:
-            raise ValueError(f"horizon must be None or at least 0, got {self.horizon}")
-        if self.patience < 1:
-            raise ValueError(f"patience must be at least 1, got {self.patience}")
-        if self.latency < 0:
-            raise ValueError(f"latency must be at least 0, got {self.latency}")
-
-
-@dataclass(frozen=True)
-class Scene:
-    """What one seat's observation says, decoded. B games, N = H * W cells, P pots.
-
-    Attributes:
-        pos, partner_pos: (B,) int64 flat cell of the observing player and of its partner.
-        facing: (B,) int64 `Direction` of the observing player.
-        held, partner_held: (B,) int64 `Item` in each player's hands.
-        pot_onions: (B, P) int64 onions in each pot that has not started cooking (0..3).
-        pot_time: (B, P) int64 cooking time left (1..19) of cooking pots, 0 otherwise.
-        pot_ready: (B, P) bool pots holding a finished soup.
-        counter_item: (B, N) int64 `Item` lying on each counter cell (NOTHING elsewhere).
-        empty_counter: (B, N) bool counters with nothing on them.
-    """
-
-    pos: np.ndarray
-    facing: np.ndarray
-    held: np.ndarray
-    partner_pos: np.ndarray
-    partner_held: np.ndarray
-    pot_onions: np.ndarray
-    pot_time: np.ndarray
-    pot_ready: np.ndarray
-    counter_item: np.ndarray
-    empty_counter: np.ndarray
-
-    @property
-    def pot_cooking(self) -> np.ndarray:
-        """(B, P) bool: pots that are cooking or full (will be ready without more onions)."""
-        return (self.pot_time > 0) | (self.pot_onions >= ONIONS_PER_SOUP)
-
-
-def _held_item(cell_channels: np.ndarray) -> np.ndarray:
-    """(B, 26) channels of a player's cell -> (B,) int64 `Item` it holds."""
-    return (
-        cell_channels[:, _ONION] * _ONION_ITEM
-        + cell_channels[:, _PLATE] * _PLATE_ITEM
-        + cell_channels[:, _SOUP] * _SOUP_ITEM
-    ).astype(np.int64)
-
-
-def decode(obs: np.ndarray, layout: Layout) -> Scene:
-    """Read positions, facing, held items, pots and counter items from one seat's observation.
-
-    Args:
-        obs: (B, H, W, 26) uint8 observations of one seat (own layers first).
-        layout: the kitchen (static tiles only; everything that changes comes from `obs`).
-
-    Returns:
-        The decoded `Scene`.
-    """
-    t = chef_tables(layout)
-    n = obs.shape[0]
-    o = obs.reshape(n, layout.n_cells, N_CHANNELS)
-    games = np.arange(n)
-    pos = o[:, :, _SELF].argmax(axis=1)
-    partner_pos = o[:, :, _OTHER].argmax(axis=1)
-    mine, theirs = o[games, pos], o[games, partner_pos]
-    pots = o[:, t.pots]
-    item = (
-        o[:, :, _ONION] * _ONION_ITEM + o[:, :, _PLATE] * _PLATE_ITEM + o[:, :, _SOUP] * _SOUP_ITEM
-    )
-    return Scene(
-        pos=pos,
-        facing=mine[:, _SELF_FACING : _SELF_FACING + 4].argmax(axis=1),
-        held=_held_item(mine),
-        partner_pos=partner_pos,
-        partner_held=_held_item(theirs),
-        pot_onions=pots[:, :, _POT_ONIONS].astype(np.int64),
-        pot_time=pots[:, :, _COOK_TIME].astype(np.int64),
-        pot_ready=pots[:, :, _SOUP] > 0,
-        counter_item=np.where(t.is_counter, item, 0).astype(np.int64),
-        empty_counter=(o[:, :, _EMPTY_COUNTER] > 0) & t.is_counter,
-    )
-
-
-@dataclass(frozen=True, eq=False)
-class ChefTables:
-    """Per-layout tables of the chef, built once (`chef_tables`). N = H * W cells.
-
-    Attributes:
-        kind: (N,) int64 `_Kind` of each cell, counters as empty ones.
-        pot_index: (N,) int64 index of each pot cell in `pots`, -1 elsewhere.
-        steps: (N, N, N) int64: steps[c, s, t] moves from cell s until next to tile t when cell c
-            (the partner's) is blocked; a path through c costs `_THROUGH_PARTNER` more and is used
-            only where no path around exists; UNREACHABLE where t cannot be reached at all.
-        first: (N, N, N) int8: the `Action` that starts that walk (the turn towards t once next to
-            it).
-        free_steps, free_first: (N, N) int64: [s, t] as `steps` and `first` with nobody in the way.
-        facing_delta: (4,) int64 flat offset of the faced cell per `Direction`.
-        near: (N, N) bool: cells at Manhattan distance at most 1.
-        pots: (P,) int64 flat pot cells.
-        is_*: (N,) bool cell kinds; reach_*: (N,) bool: from floor cell s the player can reach at
-            least one tile of that kind.
-    """
-
-    kind: np.ndarray
-    pot_index: np.ndarray
-    steps: np.ndarray
-    first: np.ndarray
-    free_steps: np.ndarray
-    free_first: np.ndarray
-    facing_delta: np.ndarray
-    near: np.ndarray
-    pots: np.ndarray
-    is_floor: np.ndarray
-    is_counter: np.ndarray
-    is_pot: np.ndarray
-    is_onion_pile: np.ndarray
-    is_plate_pile: np.ndarray
-    is_serving: np.ndarray
-    reach_pot: np.ndarray
-    reach_serving: np.ndarray
-
-
-def _bfs(layout: Layout, blocked: int | None) -> tuple[np.ndarray, np.ndarray]:
-    """Shortest walks as in `paths.path_tables`, with one extra floor cell blocked.
-
-    Returns:
-        (steps, first): (N, N) arrays indexed [target, start], like `PathTables`.
-    """
-    w, n = layout.width, layout.n_cells
-    floor = layout.tiles == Tile.FLOOR
-    if blocked is not None:
-        floor = floor.copy()
-        floor[blocked] = False
-    deltas = DIRECTION_XY[:, 1] * w + DIRECTION_XY[:, 0]
-    steps = np.full((n, n), UNREACHABLE, np.int64)
-    first = np.full((n, n), Action.STAY, np.int64)
-
-    def adjacent(a: int, b: int) -> bool:
-        return 0 <= a < n and abs(a % w - b % w) + abs(a // w - b // w) == 1
-
-    for target in np.flatnonzero(layout.tiles != Tile.FLOOR):
-        queue: deque[int] = deque()
-        for d, delta in enumerate(deltas):
-            s = target - delta
-            if adjacent(s, target) and floor[s]:
-                steps[target, s], first[target, s] = 0, d
-                queue.append(s)
-        while queue:
-            s = queue.popleft()
-            for d, delta in enumerate(deltas):
-                prev = s - delta
-                if adjacent(prev, s) and floor[prev] and steps[target, prev] == UNREACHABLE:
-                    steps[target, prev], first[target, prev] = steps[target, s] + 1, d
-                    queue.append(prev)
-    return steps, first
-
-
-@functools.cache
-def chef_tables(layout: Layout) -> ChefTables:
-    """Build (once per layout) the path and cell-kind tables the chef plans with."""
-    free = path_tables(layout)
-    n, w = layout.n_cells, layout.width
-    free_steps = np.asarray(free.steps)
-    steps = np.empty((n, n, n), np.int64)
-    first = np.empty((n, n, n), np.int8)
-    for c in range(n):
-        if layout.tiles[c] != Tile.FLOOR:
-            around_s, around_f = free_steps, np.asarray(free.first_action)
-        else:
-            around_s, around_f = _bfs(layout, blocked=c)
-        through = (around_s >= UNREACHABLE) & (free_steps < UNREACHABLE)
-        s = np.where(through, free_steps + _THROUGH_PARTNER, around_s)
-        f = np.where(through, free.first_action, around_f)
-        steps[c], first[c] = s.T, f.T
-    xy = np.stack([np.arange(n) % w, np.arange(n) // w], axis=1)
-    near = np.abs(xy[:, None] - xy[None]).sum(axis=2) <= 1
-    tiles = layout.tiles
-
-    def kind(tile: Tile) -> np.ndarray:
-        return tiles == tile
-
-    def reach(tile: Tile) -> np.ndarray:
-        return (free_steps[kind(tile)] < UNREACHABLE).any(axis=0)
-
-    pot_index = np.full(n, -1, np.int64)
-    pot_index[layout.cells_of(Tile.POT)] = np.arange(len(layout.cells_of(Tile.POT)))
-    kinds = np.full(n, _Kind.OTHER, np.int64)
-    for tile, k in (
-        (Tile.ONION_PILE, _Kind.ONION_PILE),
-        (Tile.PLATE_PILE, _Kind.PLATE_PILE),
-        (Tile.POT, _Kind.POT),
-        (Tile.SERVING, _Kind.SERVING),
-        (Tile.COUNTER, _Kind.COUNTER),
-    ):
-        kinds[tiles == tile] = k
-    tables = ChefTables(
-        kind=kinds,
-        pot_index=pot_index,
-        steps=steps,
-        first=first,
-        free_steps=np.ascontiguousarray(free_steps.T),
-        free_first=np.ascontiguousarray(np.asarray(free.first_action).T),
-        facing_delta=np.asarray(free.facing_delta),
-        near=near,
-        pots=layout.cells_of(Tile.POT),
-        is_floor=kind(Tile.FLOOR),
-        is_counter=kind(Tile.COUNTER),
-        is_pot=kind(Tile.POT),
-        is_onion_pile=kind(Tile.ONION_PILE),
-        is_plate_pile=kind(Tile.PLATE_PILE),
-        is_serving=kind(Tile.SERVING),
-        reach_pot=reach(Tile.POT),
-        reach_serving=reach(Tile.SERVING),
-    )
-    for a in vars(tables).values():
-        a.setflags(write=False)
-    return tables
 
 
 class ScriptedChef:
     """A scripted chef for one layout, playing one seat of B games (the `Agent` protocol).
 
+    Its step runs in C (chef.c) where the library builds, else in numpy; both make the same
+    decisions and draw the same random numbers.
+
     Args:
         layout: the kitchen (a name, path or `Layout`); the chef's tables are built for it.
         config: bias parameters; the default is the full, anticipating chef.
+        native: run chef.c (True: required, False: the numpy code, None: where it builds).
     """
 
-    def __init__(self, layout: str | Layout, config: ChefConfig | None = None) -> None:
+    def __init__(
+        self, layout: str | Layout, config: ChefConfig | None = None, native: bool | None = None
+    ) -> None:
         self.layout = get_layout(layout)
         self.config = config or ChefConfig()
         self.tables = chef_tables(self.layout)
+        lib = native_chef.library() if native is not False else None
+        if native and lib is None:
+            raise RuntimeError(f"the C chef is unavailable: {native_chef.implementation()}")
+        self._native = (
+            None
+            if lib is None
+            else native_chef.NativeStep(lib, self.tables, _c_config(self.config))
+        )
         self.reset(1, 0)
 
     def reset(self, n_games: int, seed: int) -> None:
@@ -381,9 +88,15 @@ class ScriptedChef:
         self._rows = np.arange(n)[:, None]
         # Own actions not yet visible in a late observation (the first ones: stays).
         self._history = np.full((n, self.config.latency), _STAY, np.int64)
+        if self._native is not None:
+            self._native.bind(
+                {name: getattr(self, f"_{name}") for name in native_chef.STATE_FIELDS}
+            )
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """(B, H, W, 26) uint8 observations of this seat -> (B,) int64 actions."""
+        if self._native is not None:
+            return self._act_native(obs)
         seen = decode(obs, self.layout)
         n = seen.pos.shape[0]
         if self._last_pos.shape[0] != n:
@@ -401,6 +114,25 @@ class ScriptedChef:
         self._remember(seen, applied)
         if latency:
             self._history = np.concatenate([self._history[:, 1:], action[:, None]], axis=1)
+        return action
+
+    def _act_native(self, obs: np.ndarray) -> np.ndarray:
+        """`act` by chef.c, drawing the random numbers the numpy code draws, in its order."""
+        obs = np.ascontiguousarray(obs, np.uint8)
+        shape = (self.layout.height, self.layout.width, N_CHANNELS)
+        if obs.ndim != 4 or obs.shape[1:] != shape:
+            raise ValueError(f"observations of shape {obs.shape}; expected (B, *{shape})")
+        n = obs.shape[0]
+        if self._last_pos.shape[0] != n:
+            self.reset(n, int(self._rng.integers(1 << 31)))
+        move = u = None
+        if self._native.plan_step(obs):
+            move = _MOVES[self._rng.integers(0, 4, size=n)]
+            if self.config.horizon is None:
+                u = self._rng.random(n)
+        action, picked = self._native.finish_step(move, u)
+        if picked.any():
+            self._spots[picked] = self._rng.random((int(picked.sum()), self.layout.n_cells))
         return action
 
     def _dead_reckon(self, scene: Scene) -> Scene:
@@ -661,3 +393,30 @@ class ScriptedChef:
         if picked.any():
             self._spots[picked] = self._rng.random((int(picked.sum()), self.layout.n_cells))
         self._held = seen.held
+
+
+_PREFERENCE_CODES = {p: i for i, p in enumerate(Preference)}
+
+
+def _c_config(config: ChefConfig) -> dict[str, int]:
+    """The config and constants of chef.c for one chef."""
+    return {
+        "preference": _PREFERENCE_CODES[config.preference],
+        "horizon": -1 if config.horizon is None else config.horizon,
+        "anticipate": int(config.anticipate),
+        "patience": config.patience,
+        "latency": config.latency,
+        "unreachable": UNREACHABLE,
+        "through_partner": _THROUGH_PARTNER,
+        "no_task": _NO_TASK,
+        "active_window": _ACTIVE_WINDOW,
+        "carry_window": _CARRY_WINDOW,
+        "give_way_steps": _GIVE_WAY_STEPS,
+        "detour_steps": _DETOUR_STEPS,
+        "plate_lead": _PLATE_LEAD,
+    }
+
+
+def implementation() -> str:
+    """'c' where the chef's step runs chef.c, else 'numpy' and why."""
+    return native_chef.implementation()
