@@ -29,9 +29,13 @@ def _limit_child(memory_mb: int, pid_namespace: bool) -> None:
     if sys.platform.startswith("linux"):
         import ctypes
 
-        pr_set_pdeathsig = 1
+        pr_set_pdeathsig, pr_set_child_subreaper = 1, 36
         try:
-            ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
+            prctl = ctypes.CDLL(None, use_errno=True).prctl
+            prctl(pr_set_pdeathsig, signal.SIGKILL)
+            # Orphans of what the submission starts (daemons, double forks) become our children
+            # instead of init's, so that the evaluator finds and kills them with us.
+            prctl(pr_set_child_subreaper, 1)
         except (OSError, AttributeError):
             pass
     # the evaluator is already gone (in bwrap's PID namespace, 1 is bwrap's init, our parent)

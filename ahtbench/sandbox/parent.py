@@ -13,6 +13,7 @@ killed.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import mmap
 import os
@@ -66,6 +67,7 @@ class Sandbox:
         self._output = bytearray()
         self._output_total = 0
         self._flooded = False
+        self._closing = False
         self._n_games = 0
         self._shape: tuple[int, ...] = ()
         self._start()
@@ -142,10 +144,20 @@ class Sandbox:
                 self._namespace_pid = _read_child_pid(info_r)
 
     def _drain_output(self) -> None:
-        """Read what the submission prints (keeping the tail) and kill it past the cap."""
-        stream = self._proc.stdout
+        """Read what the submission prints (keeping the tail) and kill it past the cap.
+
+        Polls, so that close() can stop it while a process the submission started still holds
+        the pipe open."""
+        fd = self._proc.stdout.fileno()
+        poller = select.poll()
+        poller.register(fd, select.POLLIN)
         try:
-            while chunk := stream.read1(1 << 16):
+            while not self._closing:
+                if not poller.poll(100):
+                    continue
+                chunk = os.read(fd, 1 << 16)
+                if not chunk:
+                    return
                 self._output_total += len(chunk)
                 self._output += chunk
                 del self._output[:-_OUTPUT_TAIL]
@@ -157,11 +169,16 @@ class Sandbox:
 
     def _kill(self) -> None:
         proc = self._proc
-        if proc is not None and proc.poll() is None:
-            try:
-                os.killpg(proc.pid, signal.SIGKILL)
-            except (ProcessLookupError, PermissionError):
-                proc.kill()
+        if proc is None:
+            return
+        if self.isolation == "process":  # bwrap's PID namespace does this itself
+            _kill_tree(proc.pid)
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+        if proc.poll() is None:
+            proc.kill()
 
     def close(self) -> None:
         """Stop the submission process (and anything it started) and release the channel."""
@@ -174,6 +191,7 @@ class Sandbox:
             # wait for that, so that nothing the submission started outlives the evaluation.
             _wait_exited(self._namespace_pid, _NAMESPACE_EXIT_S)
             self._namespace_pid = None
+        self._closing = True
         self._drain.join(timeout=5)
         os.close(self._send_fd)
         os.close(self._recv_fd)
@@ -395,3 +413,45 @@ def _wait_exited(pid: int, seconds: float) -> None:
         if stat.rsplit(")", 1)[1].split()[0] in ("Z", "X"):
             return
         time.sleep(0.01)
+
+
+def _descendants(root: int) -> list[int]:
+    """PIDs of every process below `root` in the process tree (Linux /proc; else none)."""
+    children: dict[int, list[int]] = {}
+    try:
+        entries = [e.name for e in os.scandir("/proc") if e.name.isdigit()]
+    except OSError:
+        return []
+    for name in entries:
+        try:
+            with open(f"/proc/{name}/stat", "rb") as f:
+                ppid = int(f.read().rsplit(b")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        children.setdefault(ppid, []).append(int(name))
+    found, todo = [], [root]
+    while todo:
+        kids = children.get(todo.pop(), [])
+        found += kids
+        todo += kids
+    return found
+
+
+def _kill_tree(root: int) -> None:
+    """SIGKILL `root` and all its descendants, those that left its process group or session
+    included (the submission process is their subreaper, so orphans stay below it).
+
+    Everything found is stopped first, then the tree is read again, so that nothing forks
+    between the last look and the kill."""
+    stopped: set[int] = set()
+    for _ in range(100):
+        found = set(_descendants(root)) - stopped
+        if not found:
+            break
+        for pid in found:
+            with contextlib.suppress(OSError):
+                os.kill(pid, signal.SIGSTOP)
+        stopped |= found
+    for pid in [root, *stopped]:
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGKILL)
