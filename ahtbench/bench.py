@@ -132,6 +132,7 @@ def bench_evaluate(
     path: Path = BUNDLED_MLP,
     registry: str | None = None,
     references=None,
+    isolation: str = "auto",
 ) -> dict:
     """Evaluate the bundled MLP policy on all five layouts, twice, into the results file `db`.
 
@@ -158,6 +159,7 @@ def bench_evaluate(
             workers=workers,
             db=str(db),
             name=f"bench-{label}",
+            isolation=isolation,
             **options,
         )
         start = time.perf_counter()
@@ -176,6 +178,7 @@ def bench_evaluate(
             "other_s": max(ev.workers * wall - sum(split.values()), 0.0),
         }
     figures["episodes"] = episodes or DEFAULT_EPISODES
+    figures["isolation"] = ev.config.isolation
     figures["layouts"] = list(ev.layouts)
     figures["submission"] = str(path)
     figures["engine"] = engine.implementation()

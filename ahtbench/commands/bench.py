@@ -87,6 +87,12 @@ def register(subparsers) -> None:
     ev.add_argument(
         "--workers", type=int, help="worker processes (default: the evaluation's: the cores)"
     )
+    ev.add_argument(
+        "--isolation",
+        default="auto",
+        metavar="LEVEL",
+        help="the submission's isolation level, as in evaluate (default: auto)",
+    )
     ev.add_argument("--json", type=Path, metavar="PATH", help="write the figures as JSON")
     ev.set_defaults(run=run_evaluate)
 
@@ -218,7 +224,10 @@ def run_evaluate(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="ahtbench-bench-") as tmp:
         with console.status("evaluating the bundled MLP policy on all five layouts, twice"):
             figures = bench.bench_evaluate(
-                Path(tmp) / "results.sqlite", episodes=args.episodes, workers=args.workers
+                Path(tmp) / "results.sqlite",
+                episodes=args.episodes,
+                workers=args.workers,
+                isolation=args.isolation,
             )
     figures["machine"] = (
         f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
@@ -226,7 +235,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     first, stored = figures["first"], figures["stored"]
     table = Table(
         title=f"bundled MLP, {stored['pairs']} pairs x 2 seats x {figures['episodes']} episodes, "
-        f"{stored['workers']} worker(s)"
+        f"{stored['workers']} worker(s), isolation {figures['isolation']}"
     )
     for col in ("evaluation", "wall s", "env steps/s"):
         table.add_column(col, justify="right")
