@@ -1,0 +1,258 @@
+"""The ray backend on a 2-node Ray cluster on loopback (two raylets of one CPU each, Ray's own
+multi-node test cluster): `evaluate` and `train-reference` give the local backend's numbers and
+checkpoint bytes; a worker node that dies mid-evaluation and a driver killed mid-run both end
+with the same numbers. The cluster is always stopped, even when a test fails."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import sqlite3
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+ray = pytest.importorskip(
+    "ray",
+    reason="Ray is not installed here: pip install -e '.[ray]' (the README's test command does)",
+)
+from ray.cluster_utils import Cluster  # noqa: E402
+
+from ahtbench.backends import LOCAL, BackendChoice  # noqa: E402
+from ahtbench.evaluate import EvalConfig, Progress, Reference, evaluate  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+EXAMPLES = REPO / "agents" / "examples"
+REGISTRY = "tests.fixtures.ray_partners"
+CHEAP_REFERENCES = (Reference("reference:circling", "tests.fixtures.fake_partners:CirclingAgent"),)
+TWO_LAYOUTS = ("cramped_room", "coordination_ring")
+ALL_LAYOUTS = ("cramped_room", "coordination_ring", "forced_coordination", "asymmetric_advantages")
+
+
+@dataclass
+class LoopbackCluster:
+    cluster: Cluster
+    worker: object  # the second raylet's node
+    markers: Path
+    shipped: Path
+
+    @property
+    def ray(self) -> BackendChoice:
+        return BackendChoice("ray", self.cluster.address)
+
+
+@pytest.fixture(scope="module")
+def loopback(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ray")
+    markers, shipped = root / "markers", root / "shipped"
+    markers.mkdir()
+    with pytest.MonkeyPatch.context() as env:
+        # Raylets and their workers inherit these: markers show where layouts run, bundles
+        # land in a folder of this test, and population caches are the cluster's own.
+        env.setenv("AHTBENCH_TEST_MARKERS", str(markers))
+        env.setenv("AHTBENCH_SHIPPED", str(shipped))
+        env.setenv("AHTBENCH_CACHE", str(root / "cache"))
+        env.setenv("AHTBENCH_TEST_STEP_S", "0.002")
+        cluster = Cluster(
+            initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False}
+        )
+        try:
+            worker = cluster.add_node(num_cpus=1)
+            cluster.wait_for_nodes()
+            yield LoopbackCluster(cluster, worker, markers, shipped)
+        finally:
+            ray.shutdown()  # a test that failed mid-run may have left this process connected
+            cluster.shutdown()
+
+
+def _submission(tmp_path: Path) -> Path:
+    """A copy of the bundled MLP example (agent file + the checkpoints it opens)."""
+    folder = tmp_path / "submission"
+    folder.mkdir()
+    shutil.copy(EXAMPLES / "torch_policy_agent.py", folder)
+    shutil.copytree(EXAMPLES / "checkpoints", folder / "checkpoints")
+    return folder / "torch_policy_agent.py"
+
+
+def _config(path: Path, db: Path, layouts, backend: BackendChoice = LOCAL, **kw) -> EvalConfig:
+    return EvalConfig(
+        path=str(path),
+        layouts=layouts,
+        episodes=2,
+        db=str(db),
+        registry=REGISTRY,
+        workers=1 if backend.is_local else 2,
+        backend=backend.name,
+        address=backend.address,
+        **kw,
+    )
+
+
+def _episodes(db: Path) -> list[tuple]:
+    """Every stored episode of every submission, without timings."""
+    con = sqlite3.connect(db)
+    try:
+        return con.execute(
+            "SELECT s.name, r.partner_id, r.layout, r.seat, r.seed, r.status, e.episode, "
+            "e.return, e.soups, e.shaped, e.partner_shaped FROM episodes e "
+            "JOIN runs r ON r.id = e.run_id JOIN submissions s ON s.id = r.submission_id "
+            "ORDER BY 1, 2, 3, 4, 5, 7"
+        ).fetchall()
+    finally:
+        con.close()
+
+
+@pytest.fixture(scope="module")
+def local_results(tmp_path_factory):
+    """The local backend's results for the submission on all four layouts."""
+    tmp = tmp_path_factory.mktemp("local")
+    db = tmp / "local.sqlite"
+    evaluate(_config(_submission(tmp), db, ALL_LAYOUTS), references=CHEAP_REFERENCES)
+    return _episodes(db)
+
+
+def test_evaluate_on_ray_equals_local_without_the_driver_files(loopback, local_results, tmp_path):
+    path = _submission(tmp_path)
+    gone = tmp_path / "moved-away"
+
+    def hide_submission(total: int) -> None:
+        # Called once the driver has loaded the submission and before any layout is played:
+        # from here on only the copies shipped through the object store exist.
+        path.parent.rename(gone)
+
+    db = tmp_path / "ray.sqlite"
+    evaluate(
+        _config(path, db, TWO_LAYOUTS, loopback.ray),
+        references=CHEAP_REFERENCES,
+        progress=Progress(start=hide_submission),
+    )
+    assert gone.is_dir() and not path.exists()
+    played = _episodes(db)
+    assert played and played == [e for e in local_results if e[2] in TWO_LAYOUTS]
+    assert any(loopback.shipped.iterdir()), "workers played from shipped copies"
+    assert not ray.is_initialized(), "the backend closed this process's connection"
+
+
+def test_train_reference_on_ray_writes_the_local_checkpoint_bytes(loopback, tmp_path, monkeypatch):
+    import torch
+
+    from ahtbench.hashing import sha256_file
+    from ahtbench.train.entries import BUDGETS
+    from ahtbench.train.reference import train_reference
+
+    def train(out: Path, backend: BackendChoice) -> dict[str, str]:
+        train_reference(
+            ["cramped_room"],
+            ["sp", "br8", "br16"],  # two population groups of 8, then two best responses
+            BUDGETS["smoke"],
+            out,
+            workers=1 if backend.is_local else 2,
+            threads=1,
+            training_seeds=[0],
+            backend=backend,
+        )
+        return {str(p.relative_to(out)): sha256_file(p) for p in sorted(out.rglob("*.pt"))}
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with monkeypatch.context() as local_env:  # a cache of its own: nothing restored from it
+            local_env.setenv("AHTBENCH_CACHE", str(tmp_path / "local-cache"))
+            local = train(tmp_path / "local", LOCAL)
+        on_ray = train(tmp_path / "ray", loopback.ray)
+    finally:
+        torch.set_num_threads(threads)
+    assert len(local) == 16 + 3
+    assert on_ray == local
+
+
+DRIVER = """
+import sys
+from ahtbench.evaluate import EvalConfig, Reference, evaluate
+path, db, address = sys.argv[1:4]
+evaluate(
+    EvalConfig(path=path, layouts={layouts!r}, episodes=2, db=db, registry={registry!r},
+               workers=2, backend="ray", address=address),
+    references=(Reference("reference:circling", "tests.fixtures.fake_partners:CirclingAgent"),),
+)
+"""
+
+
+def _stored_runs(db: Path, name: str = "torch_policy_agent") -> int:
+    """Finished runs of the submission (not of the references) in `db`."""
+    try:
+        # read-only: never create the file before the driver does
+        con = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=1)
+        try:
+            return con.execute(
+                "SELECT count(*) FROM runs r JOIN submissions s ON s.id = r.submission_id "
+                "WHERE s.name = ? AND r.status = 'done'",
+                (name,),
+            ).fetchone()[0]
+        finally:
+            con.close()
+    except sqlite3.Error:
+        return 0
+
+
+def test_a_killed_ray_driver_resumes_with_the_same_numbers(loopback, local_results, tmp_path):
+    path = _submission(tmp_path)
+    db = tmp_path / "ray.sqlite"
+    script = DRIVER.format(layouts=ALL_LAYOUTS, registry=REGISTRY)
+    driver = subprocess.Popen(
+        [sys.executable, "-c", script, str(path), str(db), loopback.cluster.address],
+        cwd=REPO,
+        start_new_session=True,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while _stored_runs(db) == 0 and driver.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert driver.poll() is None, "the driver finished before it could be killed"
+        os.killpg(driver.pid, signal.SIGKILL)
+        driver.wait(10)
+    finally:
+        if driver.poll() is None:
+            os.killpg(driver.pid, signal.SIGKILL)
+    stored = _stored_runs(db)
+    assert 0 < stored < 2 * len(ALL_LAYOUTS), "killed with some layouts stored, not all"
+
+    rerun = evaluate(_config(path, db, ALL_LAYOUTS, loopback.ray), references=CHEAP_REFERENCES)
+    assert rerun.skipped == stored // 2, "the rerun played only what was not stored"
+    assert _episodes(db) == local_results
+
+
+def test_a_worker_node_that_dies_mid_evaluation_leaves_the_same_numbers(
+    loopback, local_results, tmp_path
+):
+    """Runs last: it takes the second node away."""
+    worker_node = loopback.worker.node_id
+    for marker in loopback.markers.iterdir():
+        marker.unlink()
+    killed = threading.Event()
+
+    def kill_worker_node_once_it_plays() -> None:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            if any(m.name.startswith(worker_node) for m in loopback.markers.iterdir()):
+                loopback.cluster.remove_node(loopback.worker, allow_graceful=False)
+                killed.set()
+                return
+            time.sleep(0.05)
+
+    killer = threading.Thread(target=kill_worker_node_once_it_plays, daemon=True)
+    killer.start()
+    db = tmp_path / "ray.sqlite"
+    evaluate(
+        _config(_submission(tmp_path), db, TWO_LAYOUTS, loopback.ray),
+        references=CHEAP_REFERENCES,
+    )
+    killer.join(5)
+    assert killed.is_set(), "the worker node played a layout and was killed"
+    assert _episodes(db) == [e for e in local_results if e[2] in TWO_LAYOUTS]
