@@ -11,6 +11,7 @@ from pathlib import Path
 
 from ahtbench import __version__
 from ahtbench.backends import LOCAL, BackendChoice
+from ahtbench.backends.files import FileBundle
 from ahtbench.errors import UserError
 from ahtbench.evaluate.claims import SharedReferences
 from ahtbench.evaluate.config import DEFAULT_EPISODES, DEFAULT_SEED, EvalConfig, default_workers
@@ -134,7 +135,8 @@ def evaluate(
             sandbox.load(layout)
         inputs = {p: sha256_file(p) for p in sorted(sandbox.inputs) if Path(p).is_file()}
         inputs.pop(str(submission.path), None)
-        files = submission_files(submission, inputs)
+        # read now, while the files are as loaded; remote workers play from this copy
+        files = None if backend.is_local else FileBundle.of(submission_files(submission, inputs))
         record = SubmissionRecord(
             name=config.name or submission.default_name,
             kind=submission.kind,
@@ -221,7 +223,7 @@ def _run_tasks(
     sub_id: int,
     progress: Progress,
     backend: BackendChoice = LOCAL,
-    files: Sequence[str] = (),
+    files: FileBundle | None = None,
 ) -> TimeSplit:
     """Play the tasks, committing each layout's runs in one transaction as its batch finishes.
 

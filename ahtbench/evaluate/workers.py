@@ -136,7 +136,7 @@ def play_tasks(
     workers: int = 1,
     players: _Players | None = None,
     backend: BackendChoice = LOCAL,
-    files: Sequence[str] = (),
+    files: FileBundle | None = None,
 ) -> Iterator[tuple[Task, LayoutOutcome | SubmissionError]]:
     """Play tasks, yielding (task, outcome) as each finishes; a SubmissionError is yielded in
     place of an outcome, after which no new task starts (those already running still finish).
@@ -145,8 +145,8 @@ def play_tasks(
         workers: local processes (1: this process, with `players`), or the CPUs of a Ray
             instance started for this call.
         backend: where tasks run (`ahtbench.backends`); each task is one unit of work.
-        files: what a remote worker needs to play the submission (`submission_files`), shipped
-            through the backend's object store.
+        files: what a remote worker needs to play the submission (a bundle of its
+            `submission_files`), shipped through the backend's object store.
     """
     if workers <= 1 and backend.is_local:
         own = players is None
@@ -167,7 +167,7 @@ def play_tasks(
     from concurrent.futures import FIRST_COMPLETED, wait
 
     with open_backend(backend, workers, _worker_init) as pool:
-        shipped = pool.share(FileBundle.of(files)) if pool.remote else None
+        shipped = pool.share(files) if pool.remote and files is not None else None
         queue = list(reversed(tasks))
         running = {}
         failed = False
