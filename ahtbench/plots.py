@@ -142,7 +142,7 @@ def bar_chart(
     finite = [v for s in series for v in (*s.values, *s.hi) if math.isfinite(v)]
     top_value = y_max if y_max is not None else max(finite, default=1.0)
     top_value = max(top_value, *finite) if finite else top_value
-    low_value = min(0.0, *(v for s in series for v in (*s.values, *s.lo) if math.isfinite(v)))
+    low_value = min([0.0, *(v for s in series for v in (*s.values, *s.lo) if math.isfinite(v))])
     ticks = nice_ticks(low_value, top_value if top_value > 0 else 1.0, 4)
     y_bottom, y_top = ticks[0], ticks[-1]
 

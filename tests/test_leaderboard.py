@@ -23,6 +23,7 @@ from ahtbench import leaderboard_formats as fmt
 from ahtbench.errors import UserError
 from ahtbench.evaluate import EvalConfig, PartnerSet, Reference, _reference_returns, evaluate
 from ahtbench.evaluate.references import CHEF, FLOOR, floor_returns
+from ahtbench.hashing import sha256_file
 from ahtbench.store import RunKey, RunResult, Store, SubmissionRecord
 from ahtbench.train.entries import ENTRIES
 
@@ -194,7 +195,7 @@ def test_the_random_example_is_a_floor_row_under_any_name(tmp_path):
     path = tmp_path / "r.sqlite"
     with Store(path) as s:
         _add(s, "reference:chef", "ahtbench.scripted:ScriptedChef", 160, reference=True)
-        _add(s, "my random", "/x/random_agent.py", 20, sha=lb.sha256_file(lb.RANDOM_AGENT))
+        _add(s, "my random", "/x/random_agent.py", 20, sha=sha256_file(lb.RANDOM_AGENT))
         _add(s, "other", "/x/random_agent.py", 20, sha="3" * 64)  # edited: not the example
     roles = {s.name: s.role for s in lb.load_results([path]).submissions}
     assert roles["my random"] == lb.FLOOR_ROLE and roles["other"] == lb.SUBMISSION
@@ -358,16 +359,16 @@ def test_merged_files_count_a_shared_submission_once(db, tmp_path):
 
 def test_default_db_is_the_bundled_file_then_the_users(tmp_path, monkeypatch):
     bundled, user = tmp_path / "leaderboard" / "results.sqlite", tmp_path / "results.sqlite"
-    monkeypatch.setattr(lb, "BUNDLED_DB", bundled)
-    monkeypatch.setattr(lb, "USER_DB", user)
+    monkeypatch.setattr(lb.results, "BUNDLED_DB", bundled)
+    monkeypatch.setattr(lb.results, "USER_DB", user)
     bundled.parent.mkdir()
     bundled.write_bytes(b""), user.write_bytes(b"")
     assert lb.default_db_paths() == [bundled, user]
 
 
 def test_default_db_without_any_results_file_is_a_user_error(tmp_path, monkeypatch):
-    monkeypatch.setattr(lb, "BUNDLED_DB", tmp_path / "a.sqlite")
-    monkeypatch.setattr(lb, "USER_DB", tmp_path / "b.sqlite")
+    monkeypatch.setattr(lb.results, "BUNDLED_DB", tmp_path / "a.sqlite")
+    monkeypatch.setattr(lb.results, "USER_DB", tmp_path / "b.sqlite")
     with pytest.raises(UserError, match="evaluate an agent first"):
         lb.default_db_paths()
 

@@ -17,6 +17,7 @@ import pytest
 from ahtbench import leaderboard as lb
 from ahtbench import leaderboard_formats as fmt
 from ahtbench import plots
+from ahtbench.evaluate.references import FLOOR
 from ahtbench.store import Store
 from tests.test_leaderboard import _add
 
@@ -47,6 +48,7 @@ def page(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("page")
     with Store(root / "results.sqlite") as s:
         _add(s, "reference:chef", "ahtbench.scripted:ScriptedChef", 160, reference=True)
+        _add(s, FLOOR.name, FLOOR.factory, 10, reference=True)
         _add(s, "zeta", "/a/zeta.py", 150)
         _add(s, "SP", "/r/sp.py", 90)
         _add(s, "alpha", "/a/alpha.py", 30)
@@ -157,10 +159,10 @@ def test_sort_script_marks_every_table(page, tmp_path):
 
 
 def test_rows_start_in_rank_order(page, tmp_path):
-    assert _names_in_order(_dom(page, tmp_path / "profile")) == ["zeta", "SP", "alpha"]
+    assert _names_in_order(_dom(page, tmp_path / "profile")) == ["zeta", "SP", "alpha", FLOOR.name]
 
 
 def test_sort_script_sorts_by_a_column(page, tmp_path):
     dom = _dom(page, tmp_path / "profile", "#sort=ranking:1:asc")
-    assert _names_in_order(dom) == ["alpha", "SP", "zeta"]
+    assert _names_in_order(dom) == ["alpha", "reference:floor", "SP", "zeta"]
     assert re.search(r'<th scope="col" aria-sort="ascending">entry</th>', dom)

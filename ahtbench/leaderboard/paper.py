@@ -1,0 +1,252 @@
+"""The paper-style table (return with the proxy human and training cost) and the learning curves
+of the reference entries, from their manifests."""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import MappingProxyType
+
+import numpy as np
+
+from ahtbench import stats
+from ahtbench.leaderboard.ranking import Provenance, _provenance_of
+from ahtbench.leaderboard.results import (
+    ENTRIES_DIR,
+    FLOOR_ROLE,
+    Results,
+    StoredSubmission,
+    resolve_layouts,
+)
+from ahtbench.train.entries import ENTRIES
+
+# The held-out behaviour-cloned proxy human of each layout: `human-proxy/<layout>-v1`.
+PROXY_HUMAN = "human-proxy"
+# Table 1 of the seed paper (Bansal et al.): proxy-human return on cramped_room, as printed there.
+# BR(H_gamma) is ours; the paper has no figure for it.
+PAPER_TABLE_1 = MappingProxyType(
+    {
+        "sp": "91.2 ± 3.1",
+        "br8": "95.6 ± 2.2",
+        "br16": "100.8 ± 2.5",
+        "br32": "105.0 ± 2.0",
+        "br-hspeed": "152",
+    }
+)
+PAPER_LAYOUT = "cramped_room"
+
+
+# -- the paper-style table ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ProxyHumanResult:
+    """Mean sparse return with the proxy human on one layout, both seats' episodes pooled."""
+
+    partner_id: str
+    mean: float
+    se: float
+    episodes: int
+
+
+@dataclass(frozen=True)
+class TrainingCost:
+    """What training an entry took on one or more layouts (None: a manifest is missing).
+
+    Attributes:
+        sp_models: self-play agents trained for it (its partners; the SP entry is one).
+        env_steps: environment steps of those self-play agents and of the entry itself.
+        wall_s: their wall-clock training time in seconds.
+    """
+
+    sp_models: int | None
+    env_steps: int | None
+    wall_s: float | None
+
+    def __add__(self, other: TrainingCost) -> TrainingCost:
+        def add(a, b):
+            return None if a is None or b is None else a + b
+
+        return TrainingCost(
+            add(self.sp_models, other.sp_models),
+            add(self.env_steps, other.env_steps),
+            add(self.wall_s, other.wall_s),
+        )
+
+
+MISSING_COST = TrainingCost(None, None, None)
+
+
+@dataclass(frozen=True)
+class PaperRow:
+    """One row of the paper-style table: a reference entry (in `ENTRIES` order, present or not)
+    or another submission with proxy-human results.
+
+    Attributes:
+        results: layout -> result with the proxy human (None: not evaluated there).
+        costs: layout -> training cost; None for submissions that are not reference entries.
+        paper: the seed paper's Table 1 figure (cramped_room), as printed there.
+    """
+
+    label: str
+    entry: str | None
+    results: dict[str, ProxyHumanResult | None]
+    costs: dict[str, TrainingCost] | None
+    paper: str | None
+
+    @property
+    def cost(self) -> TrainingCost | None:
+        """The training cost summed over the table's layouts."""
+        if self.costs is None:
+            return None
+        costs = list(self.costs.values())
+        return sum(costs[1:], costs[0]) if costs else MISSING_COST
+
+
+@dataclass(frozen=True)
+class PaperTable:
+    layouts: tuple[str, ...]
+    rows: tuple[PaperRow, ...]
+    provenance: Provenance
+
+
+def paper_table(
+    results: Results, layouts: Sequence[str] | None = None, entries_dir: Path = ENTRIES_DIR
+) -> PaperTable:
+    """Return with the held-out proxy human (mean ± SE) per layout and training cost, for the
+    reference entries (rows SP ... BR(H_gamma)), then any other submission with such results
+    (floor rows labelled "(floor)")."""
+    layouts = resolve_layouts(results, layouts)
+    by_entry = {s.entry: s for s in results.ranked if s.entry}
+    rows = []
+    for entry in ENTRIES.values():
+        sub = by_entry.get(entry.key)
+        rows.append(
+            PaperRow(
+                entry.label,
+                entry.key,
+                {lay: _proxy_human(sub, lay) if sub else None for lay in layouts},
+                {lay: training_cost(entries_dir, lay, entry.key) for lay in layouts},
+                PAPER_TABLE_1.get(entry.key),
+            )
+        )
+    for sub in results.ranked:
+        if sub.entry:
+            continue
+        found = {lay: _proxy_human(sub, lay) for lay in layouts}
+        if any(found.values()):
+            label = f"{sub.name} (floor)" if sub.role == FLOOR_ROLE else sub.name
+            rows.append(PaperRow(label, None, found, None, None))
+    return PaperTable(layouts, tuple(rows), _provenance_of(results, layouts, [PROXY_HUMAN]))
+
+
+def _proxy_human(sub: StoredSubmission, layout: str) -> ProxyHumanResult | None:
+    partners = sorted(
+        pid
+        for (lay, pid), c in sub.categories.items()
+        if lay == layout and c == PROXY_HUMAN and pid.startswith(f"{PROXY_HUMAN}/")
+    )
+    seats = [sub.cells.get((layout, pid, s)) for pid in partners for s in (0, 1)]
+    if not partners or any(x is None for x in seats):
+        return None
+    returns = np.concatenate(seats)
+    mean, se = stats.mean_and_se(returns)
+    return ProxyHumanResult(", ".join(partners), float(mean), float(se), len(returns))
+
+
+_SP_ID = re.compile(r"^sp-s(?P<seed>[0-9]+)/")
+
+
+def training_cost(entries_dir: Path, layout: str, key: str) -> TrainingCost:
+    """Training cost of entry `key` on `layout` from its manifests: its self-play partners
+    (``<layout>/population/sp-s<seed>``; counted for every entry that uses them) and itself.
+    The SP entry is one self-play agent. Missing manifests give `MISSING_COST`."""
+    manifest = _manifest(entries_dir / layout / f"{key}.pt")
+    if manifest is None:
+        return MISSING_COST
+    steps, extra = manifest
+    if not ENTRIES[key].is_best_response:
+        return TrainingCost(1, steps, _wall(extra))
+    cost = TrainingCost(0, steps, _wall(extra))
+    partners = extra.get("partners")
+    if not isinstance(partners, list):
+        return MISSING_COST
+    for partner_id in partners:
+        match = _SP_ID.match(str(partner_id))
+        sp = match and _manifest(entries_dir / layout / "population" / f"sp-s{match['seed']}.pt")
+        if not sp:
+            return TrainingCost(len(partners), None, None)
+        cost += TrainingCost(1, sp[0], _wall(sp[1]))
+    return cost
+
+
+def _wall(extra: dict) -> float | None:
+    value = extra.get("wall_time_s")
+    return float(value) if isinstance(value, int | float) else None
+
+
+def _manifest(path: Path) -> tuple[int, dict] | None:
+    """(steps, extra) of a checkpoint's manifest, or None if there is none.
+
+    With the weights present the manifest is checked by `nets.read_manifest` (sha256 and all);
+    a manifest kept without its weights (a population member) is read as it is.
+    """
+    json_path = path.with_suffix(".json")
+    if path.is_file():
+        from ahtbench.nets import CheckpointError, read_manifest  # imports torch
+
+        try:
+            manifest = read_manifest(path)
+        except CheckpointError:
+            return None
+        return int(manifest.steps), dict(manifest.extra)
+    if json_path.is_file():
+        try:
+            raw = json.loads(json_path.read_text())
+            return int(raw["steps"]), dict(raw.get("extra") or {})
+        except (ValueError, KeyError, TypeError):
+            return None
+    return None
+
+
+# -- learning curves ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Curve:
+    """A learning curve: mean sparse return of finished training episodes over env steps."""
+
+    label: str
+    env_steps: np.ndarray
+    episode_return: np.ndarray
+
+
+def learning_curves(
+    layouts: Sequence[str], entries_dir: Path = ENTRIES_DIR
+) -> dict[str, tuple[Curve, ...]]:
+    """layout -> the curves of the reference entries that have one (``<layout>/<key>.csv``)."""
+    out = {}
+    for layout in layouts:
+        curves = []
+        for entry in ENTRIES.values():
+            path = entries_dir / layout / f"{entry.key}.csv"
+            if not path.is_file():
+                continue
+            with open(path, newline="") as f:
+                rows = list(csv.DictReader(f))
+            try:
+                xy = np.array(
+                    [(float(r["env_steps"]), float(r["episode_return"])) for r in rows], np.float64
+                ).reshape(-1, 2)
+            except (KeyError, ValueError):
+                continue
+            xy = xy[np.isfinite(xy).all(axis=1)]
+            if len(xy):
+                curves.append(Curve(entry.label, xy[:, 0], xy[:, 1]))
+        if curves:
+            out[layout] = tuple(curves)
+    return out

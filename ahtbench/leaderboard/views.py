@@ -1,0 +1,279 @@
+"""Display tables (`View`): the leaderboard's data as rows of cells and notes, built once and
+rendered by every format, so the terminal, Markdown, LaTeX and HTML tables always agree."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ahtbench import stats
+from ahtbench.evaluate.references import FLOOR
+from ahtbench.leaderboard.compare import Comparison
+from ahtbench.leaderboard.paper import PAPER_LAYOUT, PROXY_HUMAN, PaperTable, TrainingCost
+from ahtbench.leaderboard.ranking import Leaderboard, Provenance
+from ahtbench.leaderboard.results import FLOOR_ROLE, REFERENCE
+
+FORMATS = ("terminal", "md", "csv", "latex", "html")
+CI_TEXT = "95% bootstrap CI"
+CI_METHOD_TEXT = {
+    stats.CI_PARTNERS: "resampling partners within each layout and category, then their episodes",
+    stats.CI_EPISODES: "resampling episodes within each partner and seat, the partners fixed",
+}
+ROLE_TEXT = {REFERENCE: "reference", FLOOR_ROLE: "floor"}
+FLOOR_NAME = FLOOR.name
+
+
+# -- display tables ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Cell:
+    """A table cell: its text and the value the HTML page sorts by (None: sorts last)."""
+
+    text: str
+    sort: float | str | None = None
+
+
+@dataclass(frozen=True)
+class View:
+    """A display table: what every format renders.
+
+    Attributes:
+        id: HTML id and file stem.
+        title: the heading.
+        headers: column headers.
+        numeric: per column, whether it is right-aligned.
+        rows: cells, one tuple per row, each as long as `headers`.
+        notes: sentences printed under the table.
+    """
+
+    id: str
+    title: str
+    headers: tuple[str, ...]
+    numeric: tuple[bool, ...]
+    rows: tuple[tuple[Cell, ...], ...]
+    notes: tuple[str, ...] = ()
+
+
+def _f(value: float | None, digits: int) -> str:
+    return "-" if value is None or not math.isfinite(value) else f"{value:.{digits}f}"
+
+
+def _num(value: float | None) -> float | None:
+    return None if value is None or not math.isfinite(value) else float(value)
+
+
+def _ci(point: float, ci: tuple[float, float], digits: int) -> Cell:
+    if not math.isfinite(point):
+        return Cell("-")
+    return Cell(f"{point:.{digits}f} [{_f(ci[0], digits)}, {_f(ci[1], digits)}]", point)
+
+
+def _steps(steps: int | None) -> Cell:
+    return Cell("-") if steps is None else Cell(f"{steps:,}", steps)
+
+
+def _duration(seconds: float | None) -> Cell:
+    if seconds is None:
+        return Cell("-")
+    if seconds < 120:
+        text = f"{seconds:.0f} s"
+    elif seconds < 7200:
+        text = f"{seconds / 60:.0f} min"
+    else:
+        text = f"{seconds / 3600:.1f} h"
+    return Cell(text, seconds)
+
+
+def provenance_text(p: Provenance) -> str:
+    """The one-line provenance footer."""
+    per_seat = "/".join(str(n) for n in p.episodes_per_seat) or "0"
+    seeds = ", ".join(p.seeds) or "-"
+    parts = [
+        f"ahtbench {p.ahtbench_version}",
+        f"partner set {p.partner_set_version}",
+        f"{p.episodes:,} episodes ({per_seat} per partner and seat)",
+        f"evaluation seed{'s' if len(p.seeds) != 1 else ''} {seeds}",
+        f"newest run {p.date or '-'}",
+        f"results: {', '.join(p.sources)}",
+        f"normalized by {', '.join(p.normalizers) or 'no reference (no normalized scores)'}"
+        f" and {p.floor or 'no floor (no normalized scores)'}",
+    ]
+    if p.hidden:
+        parts.append(f"{p.hidden} older or other-version submissions not shown")
+    return " · ".join(parts)
+
+
+def ranking_view(lb: Leaderboard) -> View:
+    """Rank, name, overall normalized score with CI, IQM, mean return, one column per partner
+    category and per layout (normalized scores), tasks covered and episodes."""
+    headers = ("#", "entry", "type", "score [95% CI]", "IQM", "return")
+    headers += lb.categories + lb.layouts + ("tasks", "episodes")
+    numeric = (True, False, False) + (True,) * (len(headers) - 3)
+    rows = []
+    for r in lb.rows:
+        o = r.overall
+        cells = [
+            Cell(str(r.rank) if r.rank else "-", r.rank),
+            Cell(r.name, r.name),
+            Cell(ROLE_TEXT.get(r.submission.role, ""), r.submission.role),
+            _ci(o.normalized, o.normalized_ci, 2),
+            Cell(_f(o.iqm, 2), _num(o.iqm)),
+            Cell(_f(o.mean_return, 1), _num(o.mean_return)),
+        ]
+        for group in (*(r.categories.get(c) for c in lb.categories),):
+            cells.append(
+                Cell(_f(group.normalized, 2), _num(group.normalized)) if group else Cell("-")
+            )
+        for group in (r.layouts.get(lay) for lay in lb.layouts):
+            cells.append(
+                Cell(_f(group.normalized, 2), _num(group.normalized)) if group else Cell("-")
+            )
+        cells.append(Cell(f"{len(r.tasks)}/{len(lb.tasks)}", len(r.tasks)))
+        cells.append(Cell(f"{r.episodes:,}", r.episodes))
+        rows.append(tuple(cells))
+    p = lb.provenance
+    notes = (
+        f"score: {stats.SCORE_DEFINITION}; averaged over partners, with its {CI_TEXT} "
+        f"({CI_METHOD_TEXT.get(p.ci, p.ci)}; {p.reps} resamples, random_state={p.random_state}"
+        "). IQM: interquartile mean of the same scores; return: mean sparse return. Category "
+        "and layout columns: normalized score over that group's partners.",
+        uninformative_text(lb),
+        "reference: one of the reference entries (agents/reference). floor: the "
+        f"always-stay agent ({FLOOR_NAME}, whose returns are R_floor) and the random example "
+        "agent (agents/examples/random_agent.py), not reference entries. Rank '-': the entry "
+        "lacks some of the tasks (partner, layout) shown; pass --layouts or --categories to "
+        "compare on common ground. '-' in a cell: no result, or no informative partner in the "
+        "group.",
+        below_floor_text(lb),
+        provenance_text(p),
+    )
+    return View("ranking", "Ranking", headers, numeric, tuple(rows), tuple(n for n in notes if n))
+
+
+def uninformative_text(lb: Leaderboard) -> str:
+    """The sentence that counts and names the partners left out of normalized scores."""
+    left_out = lb.uninformative
+    if not left_out:
+        return f"Every partner shown is informative (R_ref - R_floor >= {stats.MIN_GAP:g})."
+    names = ", ".join(
+        f"{t.partner_id} ({_f(t.reference_return - t.floor_return, 0)})" for t in left_out
+    )
+    return (
+        f"Left out of normalized scores: {len(left_out)} of {len(lb.tasks)} partners with "
+        f"R_ref - R_floor under {stats.MIN_GAP:g} (in parentheses; '-': no reference or floor "
+        f"result): {names}."
+    )
+
+
+def below_floor_text(lb: Leaderboard) -> str:
+    """The sentence that names the reference entries not above the floor rows on a layout."""
+    below = lb.below_floor()
+    if not below:
+        return ""
+    by_layout: dict[str, list[str]] = {}
+    for name, lay in below:
+        by_layout.setdefault(lay, []).append(name)
+    parts = "; ".join(f"{lay}: {', '.join(names)}" for lay, names in by_layout.items())
+    return (
+        "Not above both floor rows (they learned nothing there that doing nothing or acting at "
+        f"random would not): {parts}."
+    )
+
+
+def paper_view(table: PaperTable) -> View:
+    """Rows SP ... BR(H_gamma) (then other submissions): proxy-human return ± SE per layout, the
+    seed paper's Table 1 column beside cramped_room, and training cost."""
+    headers: list[str] = ["entry"]
+    for lay in table.layouts:
+        headers.append(f"proxy human, {lay}")
+        if lay == PAPER_LAYOUT:
+            headers.append(f"{lay}, from the paper (Table 1)")
+    headers += ["SP models trained", "env steps", "training wall time"]
+    rows = []
+    for row in table.rows:
+        cells = [Cell(row.label, row.label)]
+        for lay in table.layouts:
+            res = row.results.get(lay)
+            cells.append(Cell(f"{res.mean:.1f} ± {res.se:.1f}", res.mean) if res else Cell("-"))
+            if lay == PAPER_LAYOUT:
+                cells.append(Cell(row.paper or "-", row.paper))
+        cost = row.cost or TrainingCost(None, None, None)
+        cells.append(
+            Cell("-") if cost.sp_models is None else Cell(str(cost.sp_models), cost.sp_models)
+        )
+        cells.append(_steps(cost.env_steps))
+        cells.append(_duration(cost.wall_s))
+        rows.append(tuple(cells))
+    n = sorted({r.episodes for row in table.rows for r in row.results.values() if r})
+    notes = [
+        "proxy human: mean sparse return ± standard error with the held-out behaviour-cloned "
+        f"proxy human ({PROXY_HUMAN}/<layout>-v1, BC on the human test split), over "
+        f"{'/'.join(map(str, n)) or 'no'} episodes (both seats pooled).",
+        "Training cost: self-play agents trained for the entry (the SP entry is one; a best "
+        "response's partners count for every entry that uses them), their and the entry's "
+        "environment steps and wall-clock time"
+        + (f", summed over the {len(table.layouts)} layouts" if len(table.layouts) > 1 else "")
+        + "; '-': no manifest in agents/reference.",
+    ]
+    if PAPER_LAYOUT in table.layouts:
+        notes.append(
+            "'from the paper': Table 1 of the seed paper (Bansal et al.) as printed there, not "
+            "computed by ahtbench; it has no BR(H_gamma) row."
+        )
+    notes.append(provenance_text(table.provenance))
+    return View(
+        "paper",
+        "Paper-style table: return with the proxy human, and training cost",
+        tuple(headers),
+        (False,) + (True,) * (len(headers) - 1),
+        tuple(rows),
+        tuple(notes),
+    )
+
+
+def comparison_view(cmp: Comparison) -> View:
+    """Per category and overall: A and B, A - B with its paired bootstrap CI."""
+    headers = (
+        "category",
+        "cells",
+        f"return {cmp.a}",
+        f"return {cmp.b}",
+        "difference [95% CI]",
+        f"score {cmp.a}",
+        f"score {cmp.b}",
+        "score difference [95% CI]",
+    )
+    rows = []
+    for r in cmp.rows:
+        ret, norm = r.returns, r.normalized
+        rows.append(
+            (
+                Cell(r.group, r.group),
+                Cell(str(ret.n), ret.n),
+                Cell(_f(ret.mean_a, 1), _num(ret.mean_a)),
+                Cell(_f(ret.mean_b, 1), _num(ret.mean_b)),
+                _ci(ret.diff, ret.diff_ci, 1),
+                Cell(_f(norm.mean_a, 3), _num(norm.mean_a)),
+                Cell(_f(norm.mean_b, 3), _num(norm.mean_b)),
+                _ci(norm.diff, norm.diff_ci, 3),
+            )
+        )
+    notes = (
+        f"{cmp.a} minus {cmp.b}, paired on the (partner, layout, seat) cells both were evaluated "
+        f"on ({', '.join(cmp.layouts)}): mean over cells of each cell's mean return, and of its "
+        "normalized score (cell mean - R_floor) / (R_ref - R_floor) of its partner (cells of "
+        "uninformative partners left out). CIs: percentile bootstrap "
+        f"resampling cells with replacement ({cmp.provenance.reps} resamples, "
+        f"random_state={cmp.provenance.random_state}); an interval that excludes 0 is a "
+        "difference at the 5% level.",
+        provenance_text(cmp.provenance),
+    )
+    return View(
+        "compare",
+        f"{cmp.a} vs {cmp.b}",
+        headers,
+        (False,) + (True,) * 7,
+        tuple(rows),
+        notes,
+    )
