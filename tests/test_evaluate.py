@@ -385,17 +385,22 @@ def _evaluate_in_subprocess(db: Path) -> subprocess.Popen:
         "from ahtbench.evaluate import EvalConfig, PartnerSet, Reference, evaluate\n"
         f"refs = (Reference('reference:circling', '{FAKE}:CirclingAgent'),)\n"
         f"config = EvalConfig(path={str(EXAMPLES / 'random_agent.py')!r}, db={str(db)!r}, "
-        f"layouts=None, partners='*', episodes={KILL_CONFIG['episodes']})\n"
+        f"layouts=None, partners='*', episodes={KILL_CONFIG['episodes']}, workers=1)\n"
         f"evaluate(config, PartnerSet('{FAKE}'), references=refs)\n"
     )
     return subprocess.Popen([sys.executable, "-c", script], cwd=REPO)
 
 
-def _finished_runs(db: Path) -> int:
+def _finished_runs(db: Path, name: str = "random_agent") -> int:
+    """Finished runs of the submission `name` (the reference runs are played first)."""
     try:
         con = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5)
         try:
-            return con.execute("SELECT COUNT(*) FROM runs WHERE status = 'done'").fetchone()[0]
+            return con.execute(
+                "SELECT COUNT(*) FROM runs r JOIN submissions s ON r.submission_id = s.id "
+                "WHERE r.status = 'done' AND s.name = ?",
+                (name,),
+            ).fetchone()[0]
         finally:
             con.close()
     except sqlite3.OperationalError:  # not created yet
@@ -409,7 +414,7 @@ def killed_and_resumed(tmp_path_factory):
     killed = base / "killed.sqlite"
     proc = _evaluate_in_subprocess(killed)
     deadline = time.monotonic() + 120
-    while _finished_runs(killed) < 4:  # two pairs stored, the rest still to come
+    while _finished_runs(killed) < 2:  # one layout stored, the other still to come
         assert proc.poll() is None and time.monotonic() < deadline, "evaluation ended too soon"
         time.sleep(0.02)
     proc.send_signal(signal.SIGKILL)
@@ -446,3 +451,46 @@ def test_rerun_after_kill_9_gives_the_numbers_of_an_uninterrupted_run(killed_and
     assert k["resumed"].summary["overall"] == k["clean"].summary["overall"] and _episodes(
         k["killed_db"]
     ).equals(_episodes(k["clean_db"]))
+
+
+# -- reference runs shipped in the bundled results file --------------------------------------
+
+
+@pytest.fixture
+def bundled(tmp_path, partners, monkeypatch):
+    """A 'bundled' results file holding the cheap references' runs, in place of the real one."""
+    from ahtbench.evaluate import shipped
+
+    config = _config(tmp_path, name="bundled.sqlite", workers=1)
+    ev = _run(config, partners)
+    monkeypatch.setattr(shipped, "BUNDLED_RESULTS", Path(config.db))
+    return ev
+
+
+def test_first_evaluation_copies_the_shipped_reference_runs_instead_of_computing_them(
+    bundled, tmp_path, partners, monkeypatch
+):
+    def refuse(self, layout):
+        raise AssertionError(f"{self.name} was computed, not copied")
+
+    monkeypatch.setattr(Reference, "make", refuse)
+    fresh = _run(_config(tmp_path, name="fresh.sqlite", workers=1), partners)
+    assert fresh.summary["tasks"] == bundled.summary["tasks"]
+
+
+def test_copied_reference_episodes_equal_the_shipped_ones(bundled, tmp_path, partners):
+    fresh = _config(tmp_path, name="fresh.sqlite", workers=1)
+    _run(fresh, partners)
+    for name in ("reference:circling", "reference:floor"):
+        copied, shipped = _episodes(fresh.db, name), _episodes(bundled.config.db, name)
+        assert len(copied) == 2 * 2 * DEFAULT_EPISODES and copied.equals(shipped)
+
+
+def test_shipped_runs_of_another_partner_set_are_not_copied(bundled, tmp_path):
+    from ahtbench.evaluate.shipped import import_shipped
+
+    pairs = [p for p in bundled.pairs]
+    reference_pairs = [replace(p, episodes=DEFAULT_EPISODES) for p in pairs]
+    with Store(tmp_path / "fresh.sqlite") as store:
+        left = import_shipped(store, CHEAP_REFERENCES[0], "another-version", reference_pairs)
+        assert left == reference_pairs and store.runs().empty

@@ -26,6 +26,7 @@ from ahtbench.evaluate.references import (
     floor_returns,
     with_floor,
 )
+from ahtbench.evaluate.shipped import import_shipped
 from ahtbench.evaluate.summary import summarize
 from ahtbench.evaluate.workers import Task, _Players, play_tasks, submission_files
 from ahtbench.hashing import sha256_file
@@ -275,7 +276,8 @@ def _reference_tasks(
     store: Store, partner_set: PartnerSet, specs: list, references: Sequence[Reference]
 ) -> list[Task]:
     """Reference tasks: the floor for every (partner, layout) without a floor result yet, the
-    other references for every (partner, layout) without a (non-floor) reference result yet."""
+    other references for every (partner, layout) without a (non-floor) reference result yet,
+    less the runs copied from the bundled results file (`import_shipped`)."""
     have_ref = _reference_returns(store, partner_set.version, references)
     have_floor = floor_returns(store, partner_set.version, references)
     tasks = []
@@ -292,6 +294,8 @@ def _reference_tasks(
             for s in specs
             if (s.id, s.layout) not in have
         ]
+        # what the bundled results file ships is copied, not computed
+        missing = import_shipped(store, reference, partner_set.version, missing)
         for batch in by_layout(missing):  # one task per reference and layout
             tasks.append(Task(batch, reference, partner_set.module_name, Limits()))
     return tasks
