@@ -13,7 +13,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from ahtbench import partners
+from ahtbench import partners, stats
 from ahtbench.backends import add_backend_arguments, backend_from_args
 from ahtbench.errors import UserError
 from ahtbench.overcooked.layouts import LAYOUTS, get_layout
@@ -90,6 +90,27 @@ def register(subparsers) -> None:
     cross.add_argument("--json", type=Path, metavar="PATH", help="write the matrix as JSON")
     cross.add_argument("--csv", type=Path, metavar="PATH", help="write the matrix as CSV")
     cross.set_defaults(run=run_crossplay)
+
+    audit = sub.add_parser(
+        "audit",
+        help="per held-out partner: alone, with the chef, with the best reference; informative?",
+        description="For every held-out partner in the results files: R_floor (its return with "
+        "the always-stay agent, i.e. alone), its return with the scripted chef, R_ref (the "
+        "best reference's), the best reference entry and the spread between the reference "
+        "entries' returns, and whether it is informative (R_ref - R_floor of at least "
+        f"{stats.MIN_GAP:g}, one soup). Uninformative partners are left out of normalized "
+        "scores.",
+    )
+    audit.add_argument("--layout", help="only partners on this layout")
+    audit.add_argument(
+        "--db",
+        nargs="+",
+        metavar="PATH",
+        help="results files, merged (default: as `ahtbench leaderboard`: the bundled "
+        "leaderboard/results.sqlite plus results/ahtbench.sqlite where it exists)",
+    )
+    audit.add_argument("--json", type=Path, metavar="PATH", help="also write the audit as JSON")
+    audit.set_defaults(run=run_audit)
 
 
 def _layout_name(name: str | None) -> str | None:
@@ -235,4 +256,68 @@ def run_crossplay(args: argparse.Namespace) -> int:
     for path in (args.csv, args.json):
         if path:
             console.print(f"wrote {path}")
+    return 0
+
+
+def _num(value: float | None, digits: int = 1) -> str:
+    return "-" if value is None or not np.isfinite(value) else f"{value:.{digits}f}"
+
+
+def run_audit(args: argparse.Namespace) -> int:
+    from ahtbench import leaderboard as lb
+
+    layout = _layout_name(args.layout)
+    paths = [Path(p) for p in args.db] if args.db else lb.default_db_paths()
+    results = lb.load_results(paths)
+    audits = lb.audit_partners(results, [layout] if layout else None)
+    if args.json:
+        payload = {
+            "partner_set_version": results.partner_set_version,
+            "min_gap": stats.MIN_GAP,
+            "results": list(results.sources),
+            "partners": [a.to_dict() for a in audits],
+        }
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(payload, indent=2) + "\n")
+    console = Console()
+    table = Table(
+        title=f"held-out partners in {', '.join(results.sources)} (partner set "
+        f"{results.partner_set_version}): mean return, both seats",
+        box=box.SIMPLE_HEAD,
+        caption="alone: R_floor, with the always-stay agent; R_ref: the best reference but the "
+        "floor; gap: R_ref - R_floor; spread: highest minus lowest reference entry; "
+        f"informative: gap >= {stats.MIN_GAP:g}",
+        caption_justify="left",
+    )
+    table.add_column("partner", overflow="fold")
+    table.add_column("category")
+    for col in ("alone", "chef", "R_ref", "gap", "best entry", "its return", "spread"):
+        table.add_column(col, justify="left" if col == "best entry" else "right")
+    table.add_column("informative")
+    for a in audits:
+        best = a.best_entry
+        table.add_row(
+            a.partner_id,
+            a.category,
+            _num(a.floor_return),
+            _num(a.chef_return),
+            _num(a.reference_return),
+            _num(a.gap),
+            best or "-",
+            _num(a.entry_returns[best]) if best else "-",
+            _num(a.entry_spread),
+            "yes" if a.informative else "[bold]no[/]",
+        )
+    console.print(table)
+    for lay in dict.fromkeys(a.layout for a in audits):
+        mine = [a for a in audits if a.layout == lay]
+        left_out = [a.partner_id.split("/")[0] for a in mine if not a.informative]
+        console.print(
+            f"{lay}: {len(mine) - len(left_out)} of {len(mine)} partners informative"
+            + (f"; left out: {', '.join(left_out)}" if left_out else ""),
+            highlight=False,
+            soft_wrap=True,
+        )
+    if args.json:
+        console.print(f"wrote {args.json}")
     return 0

@@ -27,10 +27,11 @@ What is shown:
   counts (a cell evaluated twice pools both runs).
 
 The package: `results` (loading and merging), `ranking`, `paper` (and learning curves),
-`compare`, `refresh`; the formats (`views`, `tables`, `charts`, `page`, `documents`) are
-re-exported by `ahtbench.leaderboard_formats`.
+`compare`, `refresh`, `audit` (the held-out partners); the formats (`views`, `tables`,
+`charts`, `page`, `documents`) are re-exported by `ahtbench.leaderboard_formats`.
 """
 
+from ahtbench.leaderboard.audit import PartnerAudit, audit_partners
 from ahtbench.leaderboard.compare import (
     Comparison,
     ComparisonRow,
@@ -89,6 +90,8 @@ from ahtbench.leaderboard.results import (
 from ahtbench.overcooked.layouts import LAYOUTS
 
 __all__ = [
+    "PartnerAudit",
+    "audit_partners",
     "BUNDLED_DB",
     "BUNDLED_DIR",
     "Cell",
