@@ -21,6 +21,7 @@ from rich.progress import Progress as RichProgress
 from rich.table import Table
 from rich.text import Text
 
+from ahtbench.commands.options import add_list_option
 from ahtbench.evaluate import EvalConfig, Evaluation, Progress, evaluate
 
 
@@ -44,7 +45,7 @@ def register(subparsers) -> None:
         if f.name == "path":
             p.add_argument("path", metavar="PATH", help=help_text)
         elif f.name == "layouts":
-            p.add_argument("--layouts", nargs="+", metavar="LAYOUT", help=help_text)
+            add_list_option(p, "--layouts", metavar="LAYOUT", help=help_text)
         elif hints[f.name] is bool:
             p.add_argument(f"--{f.name}", action="store_true", help=help_text)
         else:

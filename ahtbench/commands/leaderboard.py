@@ -13,6 +13,7 @@ from ahtbench import leaderboard as lb
 from ahtbench import leaderboard_formats as fmt
 from ahtbench import stats
 from ahtbench.backends import add_backend_arguments, backend_from_args
+from ahtbench.commands.options import add_list_option
 from ahtbench.errors import UserError
 
 
@@ -40,12 +41,10 @@ def register(subparsers) -> None:
         help="results files to show, merged (default: the bundled leaderboard/results.sqlite "
         f"plus {lb.USER_DB} where it exists; with --refresh: leaderboard/results.sqlite)",
     )
-    p.add_argument(
-        "--layouts", nargs="+", metavar="LAYOUT", help="only these layouts (default: all)"
-    )
-    p.add_argument(
+    add_list_option(p, "--layouts", metavar="LAYOUT", help="only these layouts (default: all)")
+    add_list_option(
+        p,
         "--categories",
-        nargs="+",
         metavar="CATEGORY",
         help="only partners of these categories, e.g. human-proxy slowed (default: all)",
     )

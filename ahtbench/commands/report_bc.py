@@ -9,6 +9,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
+from ahtbench.commands.options import add_list_option
 from ahtbench.commands.train_partners import parse_layouts
 from ahtbench.overcooked.layouts import LAYOUTS
 
@@ -22,11 +23,8 @@ def register(subparsers) -> None:
         "next to Carroll et al. (2019)'s published BC + H_proxy returns.",
     )
     p.add_argument("--json", type=Path, metavar="PATH", help="also write the report as JSON")
-    p.add_argument(
-        "--layouts",
-        default=",".join(LAYOUTS),
-        metavar="A,B",
-        help="comma-separated layouts (default: all five)",
+    add_list_option(
+        p, "--layouts", default=list(LAYOUTS), metavar="LAYOUT", help="layouts (default: all five)"
     )
     p.add_argument(
         "--episodes", type=int, default=100, help="episodes per seat order (default: 100)"

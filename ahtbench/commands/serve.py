@@ -7,6 +7,7 @@ import ipaddress
 import re
 import socket
 
+from ahtbench.commands.options import add_list_option
 from ahtbench.errors import UserError
 
 DEFAULT_HOST = "127.0.0.1"
@@ -38,9 +39,9 @@ def register(subparsers) -> None:
         "evaluator's sandbox), a reference entry (sp, br8, ...), or reference:chef, random, "
         "idle; NAME=AGENT stores it under NAME (default: reference:chef)",
     )
-    p.add_argument(
+    add_list_option(
+        p,
         "--layouts",
-        nargs="+",
         default=["cramped_room"],
         metavar="LAYOUT",
         help="layouts of the study (default: cramped_room)",

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Sequence
 from pathlib import Path
 
 from rich.console import Console
 
+from ahtbench.commands.options import add_list_option, split_list
 from ahtbench.errors import UserError
 from ahtbench.overcooked.layouts import ALIASES, LAYOUTS
 
@@ -25,11 +27,12 @@ def register(subparsers) -> None:
         "bc-train/<layout>-v1 on the train split, human-proxy/<layout>-v1 on the test split. "
         "With the recorded seeds this reproduces the bundled checkpoints in partners/bc/.",
     )
-    b.add_argument(
+    add_list_option(
+        b,
         "--layouts",
-        default=",".join(LAYOUTS),
-        metavar="A,B",
-        help="comma-separated layouts (default: all five classic layouts)",
+        default=list(LAYOUTS),
+        metavar="LAYOUT",
+        help="layouts (default: all five classic layouts)",
     )
     b.add_argument(
         "--splits",
@@ -49,9 +52,10 @@ def register(subparsers) -> None:
     b.set_defaults(run=run_bc)
 
 
-def parse_layouts(text: str, why: str = "human data exists for") -> list[str]:
-    """Comma-separated classic layout names (aliases allowed); `why` says why only those."""
-    names = [ALIASES.get(n.strip(), n.strip()) for n in text.split(",") if n.strip()]
+def parse_layouts(text: str | Sequence[str], why: str = "human data exists for") -> list[str]:
+    """Classic layout names (aliases allowed) from a list option's value or a comma-separated
+    text; `why` says why only those."""
+    names = [ALIASES.get(n, n) for n in split_list(text)]
     unknown = [n for n in names if n not in LAYOUTS]
     if unknown or not names:
         raise UserError(

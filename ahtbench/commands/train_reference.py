@@ -11,6 +11,7 @@ from rich.table import Table
 from rich.text import Text
 
 from ahtbench.backends import add_backend_arguments, backend_from_args
+from ahtbench.commands.options import add_list_option
 from ahtbench.commands.train_partners import parse_layouts
 from ahtbench.errors import UserError
 from ahtbench.overcooked.layouts import LAYOUTS
@@ -27,17 +28,19 @@ def register(subparsers) -> None:
         + ", ".join(f"{k} = {e.label}" for k, e in ENTRIES.items())
         + ". An entry whose checkpoint exists is kept, so an interrupted run resumes.",
     )
-    p.add_argument(
+    add_list_option(
+        p,
         "--layouts",
-        default="cramped_room",
-        metavar="A,B",
-        help=f"comma-separated layouts (default: cramped_room; all: {','.join(LAYOUTS)})",
+        default=["cramped_room"],
+        metavar="LAYOUT",
+        help=f"layouts (default: cramped_room; all: {','.join(LAYOUTS)})",
     )
-    p.add_argument(
+    add_list_option(
+        p,
         "--entries",
-        default=",".join(ENTRIES),
-        metavar="E,F",
-        help=f"comma-separated entries (default: {','.join(ENTRIES)})",
+        default=list(ENTRIES),
+        metavar="ENTRY",
+        help=f"entries (default: {','.join(ENTRIES)})",
     )
     p.add_argument(
         "--budget",
@@ -114,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
     from ahtbench.train.entries import BUDGETS, ENTRIES
     from ahtbench.train.reference import plan, train_reference
 
-    keys = [k.strip() for k in args.entries.split(",") if k.strip()]
+    keys = args.entries
     if not keys:
         raise UserError("--entries is empty")
     unknown = [k for k in keys if k not in ENTRIES]

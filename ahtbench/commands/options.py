@@ -1,0 +1,56 @@
+"""One way to pass lists on the command line: every list option (``--layouts``, ``--entries``,
+``--categories``) takes space-separated values, comma-separated ones, or a mix:
+``--layouts cramped_room forced_coordination`` and ``--layouts cramped_room,forced_coordination``
+are the same."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Iterable, Sequence
+
+LIST_HELP = "space- or comma-separated"
+
+
+def split_list(values: str | Iterable[str]) -> list[str]:
+    """The items of one or more command-line words, split at commas, blanks dropped.
+
+    >>> split_list(["a,b", "c", ""])
+    ['a', 'b', 'c']
+    """
+    words = [values] if isinstance(values, str) else list(values)
+    return [item.strip() for word in words for item in word.split(",") if item.strip()]
+
+
+class ListAction(argparse.Action):
+    """Stores `split_list` of the option's words (an empty list is an error)."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        items = split_list(values)
+        if not items:
+            parser.error(f"{option_string} needs at least one value")
+        setattr(namespace, self.dest, items)
+
+
+def add_list_option(
+    parser: argparse.ArgumentParser | argparse._ArgumentGroup,
+    flag: str,
+    *,
+    metavar: str,
+    help: str,
+    default: Sequence[str] | None = None,
+    **kwargs,
+) -> argparse.Action:
+    """Add a list option that takes `a b`, `a,b` or a mix; its value is a list (or `default`).
+
+    Args:
+        help: what the option does; the accepted syntax is added to it.
+    """
+    return parser.add_argument(
+        flag,
+        nargs="+",
+        action=ListAction,
+        metavar=metavar,
+        default=list(default) if default is not None else None,
+        help=f"{help}; {LIST_HELP}",
+        **kwargs,
+    )
