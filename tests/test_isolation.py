@@ -310,3 +310,51 @@ def test_subclass_with_a_layout_constructor_gets_the_layout(tmp_path):
 def test_none_level_runs_in_this_process(tmp_path):
     path = _reporting_agent(tmp_path, "os.getpid()")
     assert _report(path, "none").startswith(str(os.getpid()))
+
+
+# -- lifetime ------------------------------------------------------------------------------------
+
+HANGING_WITH_DAEMON = """
+import os, time
+def make_agent(layout):
+    if os.fork() == 0:
+        os.setsid()
+        time.sleep(120)
+        os._exit(0)
+    time.sleep(120)
+"""
+
+
+@needs_bwrap
+def test_nothing_of_the_submission_outlives_a_killed_evaluator_under_bwrap(tmp_path):
+    # At the process level a daemon outlives an evaluator killed with SIGKILL: nothing is left
+    # to kill it (the README's threat model says so); bwrap's PID namespace dies with bwrap.
+    level = "bwrap"
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    folder = tmp_path / f"outlive-{level}"
+    folder.mkdir()
+    (folder / "agent.py").write_text(HANGING_WITH_DAEMON)
+    script = (
+        "from ahtbench.sandbox import Limits, Sandbox;"
+        "from ahtbench.submission import inspect_submission;"
+        f"Sandbox(inspect_submission({str(folder / 'agent.py')!r}), "
+        f"Limits(isolation={level!r})).load('cramped_room')"
+    )
+    evaluator = subprocess.Popen([sys.executable, "-c", script], cwd=REPO)
+    expected = 4  # bwrap, its init, the submission, its daemon
+    deadline = time.monotonic() + 60
+    while len(set(suite.processes_mentioning(str(folder))) - {evaluator.pid}) < expected:
+        assert time.monotonic() < deadline and evaluator.poll() is None
+        time.sleep(0.05)
+    evaluator.send_signal(signal.SIGKILL)
+    evaluator.wait()
+    deadline = time.monotonic() + 10
+    while (alive := suite.processes_mentioning(str(folder))) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    for pid in alive:  # do not leave them behind for the rest of the run
+        os.kill(pid, signal.SIGKILL)
+    assert alive == []
