@@ -132,6 +132,7 @@ def test_commands_with_backend_ray_and_no_ray_fail_in_one_line(argv, without_ray
     [
         ["evaluate"],
         ["leaderboard"],
+        ["train-reference"],
         ["partners", "crossplay"],
     ],
     ids=lambda c: "-".join(c),
@@ -141,3 +142,71 @@ def test_every_command_that_farms_work_out_offers_backend_and_address(command, c
         cli.build_parser().parse_args([*command, "--help"])
     out = capsys.readouterr().out
     assert "--backend" in out and "--address" in out
+
+
+def test_crossplay_in_a_process_pool_equals_crossplay_in_this_process():
+    from ahtbench import partners
+
+    ids = ["idle/cramped_room-v1", "random/cramped_room-v1"]
+    here = partners.crossplay("cramped_room", ids, episodes=2, seed=3)
+    pooled = partners.crossplay("cramped_room", ids, episodes=2, seed=3, workers=2)
+    assert here.equals(pooled) and len(here) == 4
+
+
+def test_leaderboard_refresh_hands_the_backend_to_every_evaluation(monkeypatch, tmp_path):
+    import importlib
+
+    from ahtbench import evaluate as ev
+
+    # the module: the package exports a function of the same name
+    refresh = importlib.import_module("ahtbench.leaderboard.refresh")
+    seen = []
+    monkeypatch.setattr(ev, "evaluate", lambda config, **kw: seen.append(config))
+    monkeypatch.setattr(refresh, "_compact", lambda db: None)
+    plan = refresh.RefreshPlan(tuple((f"E{i}", tmp_path / f"e{i}.py") for i in range(2)))
+    choice = BackendChoice("ray", "10.0.0.1:6379")
+    refresh.refresh(plan, tmp_path / "r.sqlite", backend=choice)
+    assert [(c.backend, c.address) for c in seen] == [("ray", "10.0.0.1:6379")] * 2
+
+
+class _Call:
+    def __init__(self, log: list, name: str) -> None:
+        self.log, self.name = log, name
+
+    def remote(self, *args) -> None:
+        self.log.append((self.name, *args))
+
+
+class _FakeRelay:
+    """Records the calls a task makes on its `TrainingRelay` actor handle."""
+
+    def __init__(self) -> None:
+        self.log: list = []
+        self.save_resume = _Call(self.log, "save")
+        self.report = _Call(self.log, "report")
+
+
+def test_the_relay_reporter_forwards_each_new_resume_file_once(tmp_path):
+    from ahtbench.backends.training import _relay_reporter
+
+    relay = _FakeRelay()
+    resume = tmp_path / "run.resume.pt"
+    on_update = _relay_reporter(relay, "k", resume, "task", 100)
+    on_update({"update": 0})  # no resume file yet: progress only
+    resume.write_bytes(b"state 1")
+    on_update({"update": 1})
+    on_update({"update": 2})  # the same file: not sent again
+    assert [e for e in relay.log if e[0] == "save"] == [("save", "k", b"state 1")]
+    assert relay.log[0] == ("report", "task", 100, {"update": 0})
+
+
+def test_the_driver_keeps_relayed_resume_files_where_the_local_command_does(tmp_path):
+    from ahtbench.backends.training import _relay_to_driver, _Run
+
+    run = _Run("k", "cramped_room", "", 1, tmp_path, tmp_path / "work" / "x.resume.pt")
+    rows = []
+    drained = ({"k": b"state"}, [("t", 1, {"u": 1})])
+    _relay_to_driver(drained, {"k": run}, lambda *row: rows.append(row))
+    assert run.resume_file.read_bytes() == b"state" and rows == [("t", 1, {"u": 1})]
+    _relay_to_driver(({"k": None}, []), {"k": run}, None)  # removed by the task: gone here too
+    assert not run.resume_file.exists()
