@@ -1047,3 +1047,22 @@ def test_readme_paper_table_is_the_commands_output():
         "paste the output of `ahtbench leaderboard --db leaderboard/results.sqlite --paper "
         "--format md --layouts cramped_room` between the paper-table markers in README.md"
     )
+
+
+def test_readme_ranking_is_the_bundled_leaderboards():
+    board = lb.leaderboard(lb.load_results([BUNDLED / "results.sqlite"]))
+    view = fmt.ranking_view(board)
+    table = fmt.markdown_table(view).split("\n", 2)[2]  # without the heading
+    expected = table.strip().rsplit("\n\n", 1)[0]  # without the provenance line
+    text = (REPO / "README.md").read_text()
+    block = re.search(r"<!-- ranking-table:start -->\n(.*?)<!-- ranking-table:end -->", text, re.S)
+    assert block and block.group(1).strip() == expected, (
+        "paste the '## Ranking' section of leaderboard/leaderboard.md (without its heading and "
+        "provenance line) between the ranking-table markers in README.md"
+    )
+
+
+def test_zero_is_shown_without_a_sign():
+    from ahtbench.leaderboard.views import _f
+
+    assert _f(-1e-13, 2) == "0.00" and _f(-0.004, 2) == "0.00" and _f(-0.005001, 2) == "-0.01"

@@ -56,7 +56,12 @@ class View:
 
 
 def _f(value: float | None, digits: int) -> str:
-    return "-" if value is None or not math.isfinite(value) else f"{value:.{digits}f}"
+    if value is None or not math.isfinite(value):
+        return "-"
+    text = f"{value:.{digits}f}"
+    # a value that rounds to zero is shown as 0, whatever its sign (the floor's own score is
+    # zero up to float rounding)
+    return text[1:] if text.startswith("-") and float(text) == 0 else text
 
 
 def _num(value: float | None) -> float | None:
@@ -66,7 +71,7 @@ def _num(value: float | None) -> float | None:
 def _ci(point: float, ci: tuple[float, float], digits: int) -> Cell:
     if not math.isfinite(point):
         return Cell("-")
-    return Cell(f"{point:.{digits}f} [{_f(ci[0], digits)}, {_f(ci[1], digits)}]", point)
+    return Cell(f"{_f(point, digits)} [{_f(ci[0], digits)}, {_f(ci[1], digits)}]", point)
 
 
 def _steps(steps: int | None) -> Cell:
