@@ -13,10 +13,12 @@ and resumes with the same final numbers. A pair's games are those that playing t
 submission drawing from one random stream over its whole batch gets other draws, so its numbers
 depend on which pairs of the layout were played together (reruns of one command match).
 
-Scores are normalized by reference returns (see `ahtbench.stats.normalized_scores`): the best
-mean return a reference entry reached with the partner. The scripted chef is the built-in
-reference; it is evaluated (once per results file) with the default episodes and seed for every
-partner that has no reference result yet.
+A partner's normalized score is (R - R_floor) / (R_ref - R_floor) (see
+`ahtbench.stats.normalized_scores`): R_floor is the partner's return with the floor reference
+(the always-stay agent), R_ref the best mean return any other reference reached with it. The
+built-in references are the scripted chef and the floor; each is evaluated (once per results
+file) with the default episodes and seed for every partner that has no result of its kind yet.
+Scores are computed from the stored episodes when the summary is made.
 """
 
 from ahtbench.evaluate.config import (
