@@ -125,6 +125,9 @@ class _Connection:
                 if message["type"] == "websocket.disconnect":
                     break
                 self.on_message(message.get("text"), message.get("bytes"))
+                # Queued messages are returned without a pause: let the games' ticks run
+                # between them, so a flooding client cannot hold up anyone else's game.
+                await asyncio.sleep(0)
                 if self.drops.flood > FLOOD_CLOSE:
                     self.flooded = True
                     await self.ws.close(code=1008)
@@ -208,31 +211,38 @@ class _Connection:
     async def play(self, participant: str) -> bool:
         """Play the participant's next game; False once the connection is gone or done."""
         config, store = self.config, self.server.store
-        slot = await asyncio.wrap_future(
-            store.call(store.participant_slot, config.study, participant)
+
+        def plan(slot: tuple[int, int]) -> tuple[GameStart, Game] | None:
+            if slot[1] >= config.n_games:
+                return None
+            chosen = assignment(config.pairs, *slot)
+            spec = config.agents[chosen.agent]
+            seed = secrets.randbelow(1 << 62)
+            game = Game(get_layout(chosen.layout), seed, chosen.human_seat, config.steps)
+            start = GameStart(
+                config.study,
+                participant,
+                self.server.submission_ids[chosen.agent],
+                spec.name,
+                spec.sha256,
+                seed,
+                secrets.randbelow(1 << 31),
+                config.steps,
+                config.tick_s,
+            )
+            return start, game
+
+        begun = await asyncio.wrap_future(
+            store.call(store.begin_game, config.study, participant, plan)
         )
-        if slot[1] >= config.n_games:
+        if begun is None:
             await self.send({"type": "finished", "participant": participant})
             return False
-        plan = assignment(config.pairs, *slot)
-        spec = config.agents[plan.agent]
-        seed, agent_seed = secrets.randbelow(1 << 62), secrets.randbelow(1 << 31)
-        game = Game(get_layout(plan.layout), seed, plan.human_seat, config.steps)
-        start = GameStart(
-            config.study,
-            participant,
-            self.server.submission_ids[plan.agent],
-            spec.name,
-            spec.sha256,
-            seed,
-            agent_seed,
-            config.steps,
-            config.tick_s,
-        )
-        game_id = await asyncio.wrap_future(store.call(store.begin_game, start, slot, game))
+        game_id, slot, start, game = begun
+        spec = next(a for a in config.agents if a.name == start.agent_name)
         started, wall_start = now(), time.perf_counter()
         self.drops = Drops()
-        seat = AgentSeat(spec, plan.layout, agent_seed, config.limits)
+        seat = AgentSeat(spec, game.layout.name, start.agent_seed, config.limits)
         late = 0
         try:
             await self.send(
@@ -241,7 +251,7 @@ class _Connection:
                     "participant": participant,
                     "game": slot[1] + 1,
                     "games": config.n_games,
-                    "seat": plan.human_seat,
+                    "seat": game.human_seat,
                     "tick_ms": config.tick_s * 1000,
                     "steps": config.steps,
                     "layout": game.layout_message(),
@@ -252,26 +262,25 @@ class _Connection:
                 await asyncio.wait_for(asyncio.wrap_future(seat.start()), wait)
             except TimeoutError:
                 seat.error = f"{spec.name}: did not start within {wait:g} s"
-            loop = asyncio.get_running_loop()
             seat.ask(game.agent_obs(), 0)
             self.take_key()
             self.frame_sent = time.perf_counter()
             await self.send(game.frame())
-            t0 = loop.time()
+            t0 = time.perf_counter()
             late_s = LATE_SHARE * config.tick_s
             for k in range(1, config.steps + 1):
                 scheduled = t0 + k * config.tick_s
-                await asyncio.sleep(max(0.0, scheduled - loop.time()))
+                await asyncio.sleep(max(0.0, scheduled - time.perf_counter()))
                 if self.closed:
                     break
                 human, human_ms = self.take_key()
-                agent, missed = seat.take(k - 1)
-                game.step(human, agent, missed, human_ms)
+                agent, missed, lag = seat.take(k - 1)
+                game.step(human, agent, missed, human_ms, lag)
                 if k < config.steps:
                     seat.ask(game.agent_obs(), k)
                 self.frame_sent = time.perf_counter()
                 sent = await self.send(game.frame())
-                latency = loop.time() - scheduled
+                latency = time.perf_counter() - scheduled
                 game.note_latency(latency * 1000)
                 late += latency > late_s
                 if not sent:

@@ -4,7 +4,8 @@ The tick rule: the server steps the engine every `tick_s` seconds (default `DEFA
 Carroll et al.'s collection rate: about 1200 steps in their 180 s games). At each tick the
 person's action is the last key they sent since the previous tick (none: stay), and the agent's
 is the answer it gave to the previous frame's observation within that tick (none: stay, and the
-step is marked missed). So neither a slow person nor a slow agent ever holds up the game.
+step is marked missed; an answer that comes later is played at the next tick, with its lag
+recorded). So neither a slow person nor a slow agent ever holds up the game.
 """
 
 from __future__ import annotations
@@ -58,6 +59,8 @@ class StepLog:
     Attributes:
         actions: joint actions, [player 0, player 1] per step.
         agent_missed: the agent gave no answer within the tick (its action was stay).
+        agent_lag: steps between the observation the agent answered and the step that played
+            its answer (0: on time; more for an agent slower than the tick).
         human_ms: ms from the frame the person saw to the key they pressed (`NO_KEY`: none).
         latency_ms: ms from the tick's scheduled time to its frame leaving the server.
         rewards: sparse reward of the step.
@@ -66,6 +69,7 @@ class StepLog:
 
     actions: list[tuple[int, int]] = field(default_factory=list)
     agent_missed: list[bool] = field(default_factory=list)
+    agent_lag: list[int] = field(default_factory=list)
     human_ms: list[float] = field(default_factory=list)
     latency_ms: list[float] = field(default_factory=list)
     rewards: list[float] = field(default_factory=list)
@@ -111,7 +115,12 @@ class Game:
         return self.obs[self.agent_seat].copy()
 
     def step(
-        self, human_action: int, agent_action: int, agent_missed: bool, human_ms: float
+        self,
+        human_action: int,
+        agent_action: int,
+        agent_missed: bool,
+        human_ms: float,
+        agent_lag: int = 0,
     ) -> float:
         """Advance one step with the two players' actions; returns the step's sparse reward."""
         if self.done:
@@ -126,6 +135,7 @@ class Game:
         log = self.log
         log.actions.append((joint[0], joint[1]))
         log.agent_missed.append(bool(agent_missed))
+        log.agent_lag.append(int(agent_lag))
         log.human_ms.append(float(human_ms))
         log.rewards.append(r)
         log.states.append(encode_state(self.state))

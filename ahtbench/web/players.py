@@ -130,9 +130,11 @@ class AgentSeat:
 
     All calls into the agent (start, reset, act, close) run on one thread of their own, in
     order, so a sandbox is only ever used from one thread. `ask` hands the agent an observation;
-    `take` collects its answer at the next tick if it is there, and is "stay" (missed) if not. A
-    late answer is dropped; an agent that raised or broke a sandbox limit stays for the rest of
-    the game, and `error` says why.
+    `take` collects its answer at the next tick if it is there, and is "stay" (missed) if not.
+    An agent slower than the tick is asked again only once it has answered, and its answer is
+    played at the first tick after it arrives (its lag is recorded), as a slow person's would
+    be. An agent that raised or broke a sandbox limit stays for the rest of the game, and
+    `error` says why.
     """
 
     def __init__(
@@ -176,20 +178,23 @@ class AgentSeat:
             self._asked_at = step
             self._pending = self._thread.submit(self._act, obs)
 
-    def take(self, step: int) -> tuple[int, bool]:
-        """(action, missed) for step `step`: the answer to `ask(obs, step)` if it is in."""
+    def take(self, step: int) -> tuple[int, bool, int]:
+        """(action, missed, lag) for step `step`.
+
+        The agent's answer if one is in: to the observation of step `step` (lag 0), or, from an
+        agent slower than the tick, to the observation of `lag` steps before. None in: stay,
+        missed.
+        """
         pending = self._pending
         if pending is None or not pending.done():
-            return int(Action.STAY), True
+            return int(Action.STAY), True, 0
         self._pending = None
         try:
             action = pending.result()
         except Exception as err:  # noqa: BLE001 -- SubmissionError, or a built-in's bad answer
             self.error = one_line(str(err))
-            return int(Action.STAY), True
-        if self._asked_at != step:
-            return int(Action.STAY), True
-        return action, False
+            return int(Action.STAY), True, 0
+        return action, False, step - self._asked_at
 
     def close(self) -> None:
         """Stop the agent once any call in flight returns (a hung call ends at its time limit)."""

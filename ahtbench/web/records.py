@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import sqlite3
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -71,6 +71,7 @@ TABLES = (
         action0 INTEGER NOT NULL,
         action1 INTEGER NOT NULL,
         agent_missed INTEGER NOT NULL,
+        agent_lag INTEGER NOT NULL,         -- steps the agent's answer was late (0: on time)
         human_ms REAL NOT NULL,             -- -1: no key this step
         latency_ms REAL NOT NULL,
         reward REAL NOT NULL,
@@ -167,29 +168,44 @@ class GameStore:
     def submission_id(self, record) -> int:
         return self._store.submission_id(record)
 
-    def participant_slot(self, study: str, participant: str) -> tuple[int, int]:
+    @staticmethod
+    def _slot(db: sqlite3.Connection, study: str, participant: str) -> tuple[int, int]:
         """(participant number, number of complete games) of a participant in a study."""
-        with write(self._store) as db:
-            row = db.execute(
-                "SELECT participant_index FROM human_games WHERE study = ? AND participant = ? "
-                "LIMIT 1",
-                (study, participant),
-            ).fetchone()
-            if row is None:
-                index = db.execute(
-                    "SELECT COUNT(DISTINCT participant) FROM human_games WHERE study = ?", (study,)
-                ).fetchone()[0]
-                return index, 0
-            done = db.execute(
-                "SELECT COUNT(*) FROM human_games WHERE study = ? AND participant = ? "
-                "AND status = 'complete'",
-                (study, participant),
+        row = db.execute(
+            "SELECT participant_index FROM human_games WHERE study = ? AND participant = ? LIMIT 1",
+            (study, participant),
+        ).fetchone()
+        if row is None:
+            index = db.execute(
+                "SELECT COUNT(DISTINCT participant) FROM human_games WHERE study = ?", (study,)
             ).fetchone()[0]
-            return row[0], done
+            return index, 0
+        done = db.execute(
+            "SELECT COUNT(*) FROM human_games WHERE study = ? AND participant = ? "
+            "AND status = 'complete'",
+            (study, participant),
+        ).fetchone()[0]
+        return row[0], done
 
-    def begin_game(self, start: GameStart, index: tuple[int, int], game: Game) -> int:
-        """Insert the `playing` row of a new game; returns its id."""
+    def begin_game(
+        self, study: str, participant: str, plan: Callable[[tuple[int, int]], tuple | None]
+    ) -> tuple[int, tuple[int, int], GameStart, Game] | None:
+        """Number the participant and insert the `playing` row of their next game, in one
+        transaction (so participants who arrive together get distinct numbers).
+
+        Args:
+            plan: (participant number, complete games) -> (GameStart, Game), or None when the
+                participant has played the whole study.
+
+        Returns:
+            (game id, the slot, the GameStart, the Game), or None from `plan`.
+        """
         with write(self._store) as db:
+            index = GameStore._slot(db, study, participant)
+            planned = plan(index)
+            if planned is None:
+                return None
+            start, game = planned
             cur = db.execute(
                 "INSERT INTO human_games (study, participant, participant_index, game_index, "
                 "submission_id, agent_name, agent_sha256, layout, human_seat, seed, agent_seed, "
@@ -213,7 +229,7 @@ class GameStore:
                     now(),
                 ),
             )
-            return cur.lastrowid
+            return cur.lastrowid, index, start, game
 
     def finish_game(
         self,
@@ -233,7 +249,8 @@ class GameStore:
         with write(self._store) as db:
             db.executemany(
                 "INSERT INTO human_steps (game_id, step, action0, action1, agent_missed, "
-                "human_ms, latency_ms, reward, state) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                "agent_lag, human_ms, latency_ms, reward, state) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (
                     (
                         game_id,
@@ -241,6 +258,7 @@ class GameStore:
                         log.actions[t][0],
                         log.actions[t][1],
                         int(log.agent_missed[t]),
+                        log.agent_lag[t],
                         log.human_ms[t],
                         log.latency_ms[t] if t < len(log.latency_ms) else -1.0,
                         log.rewards[t],
