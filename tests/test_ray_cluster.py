@@ -87,7 +87,7 @@ def _config(path: Path, db: Path, layouts, backend: BackendChoice = LOCAL, **kw)
         episodes=2,
         db=str(db),
         registry=REGISTRY,
-        workers=1 if backend.is_local else 2,
+        workers=2,  # local processes, or the CPUs of the two nodes
         backend=backend.name,
         address=backend.address,
         **kw,
@@ -149,7 +149,7 @@ def test_train_reference_on_ray_writes_the_local_checkpoint_bytes(loopback, tmp_
     def train(out: Path, backend: BackendChoice) -> dict[str, str]:
         train_reference(
             ["cramped_room"],
-            ["sp", "br8", "br16"],  # two population groups of 8, then two best responses
+            ["sp", "br8", "br-hgamma"],  # population groups of 8 and 3, two best responses
             BUDGETS["smoke"],
             out,
             workers=1 if backend.is_local else 2,
@@ -168,7 +168,7 @@ def test_train_reference_on_ray_writes_the_local_checkpoint_bytes(loopback, tmp_
         on_ray = train(tmp_path / "ray", loopback.ray)
     finally:
         torch.set_num_threads(threads)
-    assert len(local) == 16 + 3
+    assert len(local) == 11 + 3
     assert on_ray == local
 
 
