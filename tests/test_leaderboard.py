@@ -1022,8 +1022,13 @@ def test_bundled_leaderboard_is_in_sync_with_its_results(tmp_path):
     )
 
 
-def test_bundled_leaderboard_shows_the_six_entries_on_all_five_layouts():
-    board = lb.leaderboard(lb.load_results([BUNDLED / "results.sqlite"]))
+@pytest.fixture(scope="module")
+def bundled_board() -> lb.Leaderboard:
+    return lb.leaderboard(lb.load_results([BUNDLED / "results.sqlite"]))
+
+
+def test_bundled_leaderboard_shows_the_six_entries_on_all_five_layouts(bundled_board):
+    board = bundled_board
     refs = [r for r in board.rows if r.submission.role == lb.REFERENCE]
     assert {r.submission.entry for r in refs} == set(ENTRIES)
     assert all(r.rank is not None and set(r.layouts) == set(lb.LAYOUTS) for r in refs)
@@ -1049,9 +1054,8 @@ def test_readme_paper_table_is_the_commands_output():
     )
 
 
-def test_readme_ranking_is_the_bundled_leaderboards():
-    board = lb.leaderboard(lb.load_results([BUNDLED / "results.sqlite"]))
-    view = fmt.ranking_view(board)
+def test_readme_ranking_is_the_bundled_leaderboards(bundled_board):
+    view = fmt.ranking_view(bundled_board)
     table = fmt.markdown_table(view).split("\n", 2)[2]  # without the heading
     expected = table.strip().rsplit("\n\n", 1)[0]  # without the provenance line
     text = (REPO / "README.md").read_text()
@@ -1066,3 +1070,23 @@ def test_zero_is_shown_without_a_sign():
     from ahtbench.leaderboard.views import _f
 
     assert _f(-1e-13, 2) == "0.00" and _f(-0.004, 2) == "0.00" and _f(-0.005001, 2) == "-0.01"
+
+
+@pytest.mark.parametrize("layout", lb.LAYOUTS)
+def test_bundled_always_stay_agent_scores_zero_on_every_layout(bundled_board, layout):
+    floor = _row(bundled_board, FLOOR.name)
+    assert floor.layouts[layout].normalized == pytest.approx(0.0, abs=0.02)
+
+
+def test_an_entry_not_above_the_floor_rows_is_named(tmp_path):
+    path = tmp_path / "r.sqlite"
+    with Store(path) as s:
+        _add(s, "reference:chef", "ahtbench.scripted:ScriptedChef", 160, reference=True)
+        _add(s, FLOOR.name, FLOOR.factory, 40, reference=True)
+        _add(s, "random", "/x/random_agent.py", 60, sha=sha256_file(lb.RANDOM_AGENT))
+        _add(s, "SP", "/repo/agents/reference/sp.py", 30)  # below both floor rows
+        _add(s, "BR(8)", "/repo/agents/reference/br8.py", 150)
+    board = lb.leaderboard(lb.load_results([path]))
+    assert set(board.below_floor()) == {("SP", lay) for lay in LAYOUTS}
+    assert "Not above both floor rows" in fmt.below_floor_text(board)
+    assert "SP" in fmt.below_floor_text(board) and "BR(8)" not in fmt.below_floor_text(board)
