@@ -4,7 +4,10 @@
 agent class may subclass it or just define ``reset`` and ``act``.
 """
 
-__version__ = "0.1.0"
+# Results are stored per version (`ahtbench.store`), so bump it whenever the numbers an
+# evaluation gives may change. 0.2.0: one batch per layout (`ahtbench.evaluate.layout_batch`);
+# a submission drawing from one random stream over its batch gets other draws than pair by pair.
+__version__ = "0.2.0"
 __all__ = ["Agent", "__version__"]
 
 

@@ -290,6 +290,17 @@ def test_reference_runs_once_per_results_file(basic, partners, tmp_path):
     assert (runs["name"] == "reference:circling").sum() == 6  # 3 partners x 2 seats
 
 
+def test_results_of_the_pair_by_pair_version_are_not_resumed(basic, partners, monkeypatch):
+    # 0.1.0 played pair by pair; a stochastic submission's numbers differ in a layout batch.
+    from ahtbench.evaluate import run
+
+    old = replace(basic["config"], db=str(basic["base"] / "old.sqlite"), json=None)
+    monkeypatch.setattr(run, "__version__", "0.1.0")
+    _run(old, partners)
+    monkeypatch.undo()
+    assert _run(old, partners).skipped == 0
+
+
 def test_partner_glob_matching_nothing_is_a_user_error(tmp_path, partners):
     with pytest.raises(UserError, match="no held-out partner on cramped_room matches 'zzz\\*'"):
         _run(_config(tmp_path, partners="zzz*"), partners)

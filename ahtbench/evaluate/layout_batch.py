@@ -9,8 +9,10 @@ still plays only its own 2 * N games, in the order and with the seeds of `play_p
 partner's games start from the states `play_pair` starts from. Because the engine steps each
 game on its own, a pair's games are then exactly those of `play_pair` whenever the submission's
 action in a game depends only on that game (a deterministic policy); a submission that draws
-from one random stream over its whole batch sees the same kind of games but other draws, which
-is why the store keys these results on `EVAL_PROTOCOL` (see `ahtbench.evaluate.config`).
+from one random stream over its whole batch sees the same kind of games but other draws (and
+they depend on which pairs of the layout are played together), which is why the layout batch
+came with ahtbench 0.2.0: results are stored per ahtbench version, so pair-by-pair results of
+0.1.0 are never resumed or mixed with these.
 """
 
 from __future__ import annotations
