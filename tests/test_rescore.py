@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from ahtbench import stats
 from ahtbench.evaluate import EvalConfig, PartnerSet, evaluate
 from ahtbench.evaluate.references import CHEF, FLOOR
 
@@ -90,3 +91,13 @@ def test_the_old_submission_shows_the_new_score(rescored):
         expected = (mine[p] - floor[p]) / (chef[p] - floor[p])
         assert tasks[p]["normalized"] == pytest.approx(expected)
         assert tasks[p]["floor_return"] == pytest.approx(floor[p])
+
+
+def test_the_summary_states_the_score_and_names_the_uninformative_partners(rescored):
+    db, _, again = rescored
+    chef, floor = _task_means(db, CHEF.name), _task_means(db, FLOOR.name)
+    summary = again.summary
+    assert summary["normalizer"] == stats.SCORE_DEFINITION and summary["ci"] == stats.CI_PARTNERS
+    left_out = {p for p in chef if chef[p] - floor[p] < stats.MIN_GAP}
+    assert {u["partner_id"] for u in summary["uninformative"]} == left_out
+    assert summary["overall"]["n_normalized"] == len(summary["tasks"]) - len(left_out)
