@@ -74,3 +74,12 @@ def test_the_leaderboard_takes_comma_separated_layouts(tmp_path):
     spaces = _cli([*argv, "--layouts", "cramped_room", "coordination_ring"])
     commas = _cli([*argv, "--layouts", "cramped_room,coordination_ring"])
     assert spaces[0] == commas[0] == 0 and spaces[1] == commas[1]
+
+
+@pytest.mark.parametrize("command", [["evaluate", "agent.py"], ["leaderboard"]])
+def test_ci_takes_partners_or_episodes(command, capsys):
+    assert _parse(command).ci == "partners"
+    assert _parse([*command, "--ci", "episodes"]).ci == "episodes"
+    with pytest.raises(SystemExit):
+        _parse([*command, "--ci", "tasks"])
+    assert "invalid choice: 'tasks'" in capsys.readouterr().err
