@@ -235,6 +235,14 @@ _ALLOWED = {
     ("pandas.core.indexes.base", "Index"),
     ("pandas.core.indexes.base", "_new_Index"),
     ("pandas.core.indexes.range", "RangeIndex"),
+    # what pandas 2 / 3 write (`ahtbench data export-human --format carroll`): constructors only
+    ("pandas", "DataFrame"),
+    ("pandas", "Index"),
+    ("pandas", "RangeIndex"),
+    ("pandas._libs.internals", "_unpickle_block"),
+    ("numpy._core.numeric", "_frombuffer"),
+    ("numpy.core.numeric", "_frombuffer"),
+    ("builtins", "slice"),
 }
 
 
@@ -348,14 +356,25 @@ def _cook_clipped(d: dict) -> bool:
 
 def convert_split(split: str) -> Path:
     """Convert one verified pickle into the project format (see `load`); returns the .npz path."""
-    df = read_pickle(raw_path(split))
+    return convert_frame(read_pickle(raw_path(split)), converted_path(split), PICKLE_SHA256[split])
+
+
+def convert_frame(df, out: Path, source_sha256: str) -> Path:
+    """Convert a trials DataFrame in Carroll et al.'s format into the project format at `out`.
+
+    Layouts with no trials in `df` are left out. Where `df` has ``player_0_is_human`` and
+    ``player_1_is_human`` columns (games of a person with an agent), they are kept as
+    ``is_human``, so behaviour cloning learns from the people's actions only.
+    """
     arrays: dict[str, np.ndarray] = {
         "format_version": np.array(FORMAT_VERSION),
-        "source_sha256": np.array(PICKLE_SHA256[split]),
+        "source_sha256": np.array(source_sha256),
     }
     for data_name, name in LAYOUT_NAMES.items():
         layout = LAYOUTS[name]
         games = df[df["layout_name"] == data_name]
+        if games.empty:
+            continue
         grid = list(ast.literal_eval(games["layout"].iloc[0]))
         grid_diff = compare_grids(data_name, grid)
         if grid_diff:
@@ -378,6 +397,10 @@ def convert_split(split: str) -> Path:
                 final[f].append(a)
             for joint in trial["joint_action"]:
                 rows["actions"].append([action_id(a) for a in ast.literal_eval(joint)])
+            if "player_0_is_human" in trial:
+                rows.setdefault("is_human", []).extend(
+                    zip(trial["player_0_is_human"], trial["player_1_is_human"], strict=True)
+                )
             rows["trial"].extend([k] * len(trial))
             rows["step"].extend(trial["cur_gameloop"].astype(np.int64))
             rows["reward"].extend(trial["reward_norm"].astype(np.float32))
@@ -391,6 +414,7 @@ def convert_split(split: str) -> Path:
             "step": np.int32,
             "reward": np.float32,
             "cook_clipped": bool,
+            "is_human": bool,
         }
         for f, values in rows.items():
             arrays[f"{name}.{f}"] = np.asarray(values, dtype=dtypes[f])
@@ -398,7 +422,8 @@ def convert_split(split: str) -> Path:
             arrays[f"{name}.final_{f}"] = np.asarray(values, dtype=dtypes[f])
         arrays[f"{name}.trial_ids"] = np.asarray(trial_ids, np.int64)
         arrays[f"{name}.grid"] = np.asarray(grid)
-    out = converted_path(split)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(".tmp.npz")
     np.savez_compressed(tmp, **arrays)
     os.replace(tmp, out)
@@ -427,6 +452,8 @@ class HumanGames:
             conversion clips to ready (the collection game let the cook time run on).
         trial_ids: (T,) int64 the data's ``workerid_num`` of each trial.
         grid: the data's grid rows (overcooked_ai's, start cells included).
+        is_human: (N, 2) bool, which seats a person played, for games of a person with an
+            agent (`ahtbench data export-human`); None when both seats are people.
     """
 
     layout: Layout
@@ -440,6 +467,7 @@ class HumanGames:
     cook_clipped: np.ndarray
     trial_ids: np.ndarray
     grid: tuple[str, ...]
+    is_human: np.ndarray | None = None
 
     @property
     def n_transitions(self) -> int:
@@ -476,6 +504,8 @@ def load(layout: str, split: str) -> HumanGames:
                 f"{path} is from another ahtbench version: run `ahtbench data fetch --force`"
             )
         a = {k.split(".", 1)[1]: z[k] for k in z.files if k.startswith(name + ".")}
+    if not a:
+        raise HumanDataError(f"{path} has no games of {name}")
     lay = LAYOUTS[name]
     i64 = {f: a[f].astype(np.int64) for f in ("pos", "facing", "held", "actions", "trial", "step")}
     fin = {f: a[f"final_{f}"] for f in _FIELDS}
@@ -513,6 +543,7 @@ def load(layout: str, split: str) -> HumanGames:
         a["cook_clipped"],
         a["trial_ids"],
         tuple(str(r) for r in a["grid"]),
+        a["is_human"].astype(bool) if "is_human" in a else None,
     )
 
 

@@ -115,7 +115,7 @@ def test_key_presses_reach_the_record(played):
         for game in game_rows(conn):
             seat = game["human_seat"]
             steps = step_rows(conn, game["id"])
-            pressed = [s for s in steps if s[4] >= 0]  # human_ms >= 0: a key this step
+            pressed = [s for s in steps if s[5] >= 0]  # human_ms >= 0: a key this step
             assert len(pressed) >= STEPS // 2
             assert {s[1 + seat] for s in pressed} - {4} <= {0, 1, 2, 3, 5}
             assert any(s[1 + seat] != 4 for s in pressed)

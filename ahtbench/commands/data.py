@@ -1,4 +1,5 @@
-"""`ahtbench data`: fetch the human-human games and replay them through the engine (`check`)."""
+"""`ahtbench data`: fetch the human-human games, replay them through the engine (`check`), and
+write the games people played in `ahtbench serve` out as human data (`export-human`)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from rich.console import Console
 from rich.table import Table
 
 from ahtbench import humandata
+from ahtbench.evaluate.config import DEFAULT_DB
 
 
 def register(subparsers) -> None:
@@ -40,6 +42,40 @@ def register(subparsers) -> None:
     c.add_argument("--json", type=Path, metavar="PATH", help="also write the results as JSON")
     c.add_argument("--markdown", action="store_true", help="print a Markdown table instead")
     c.set_defaults(run=run_check)
+    e = sub.add_parser(
+        "export-human",
+        help="write the games people played in `ahtbench serve` as human data",
+        description="Write the complete games stored by `ahtbench serve` as JSON lines (one "
+        "game per line: both players' actions, the person's time per key, every state) or in "
+        "Carroll et al.'s trials format, a folder that `train-partners bc` trains on: "
+        "AHTBENCH_DATA=OUT ahtbench train-partners bc --splits SPLIT --out DIR. Incomplete and "
+        "failed games are never written.",
+    )
+    e.add_argument(
+        "--format", choices=("jsonl", "carroll"), default="jsonl", help="(default: jsonl)"
+    )
+    e.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        metavar="PATH",
+        help="the .jsonl file, or the folder for --format carroll",
+    )
+    e.add_argument("--db", default=DEFAULT_DB, metavar="PATH", help="the results file serve used")
+    e.add_argument("--study", metavar="NAME", help="only this study's games (default: all)")
+    e.add_argument(
+        "--split",
+        default="train",
+        choices=("train", "test"),
+        help="with --format carroll: the split the games become (train -> bc-train partners, "
+        "test -> human-proxy partners; default: train)",
+    )
+    e.add_argument(
+        "--include-short",
+        action="store_true",
+        help="also games shorter than 400 steps (serve --steps; tests and practice)",
+    )
+    e.set_defaults(run=run_export_human)
 
 
 def run_fetch(args: argparse.Namespace) -> int:
@@ -97,4 +133,20 @@ def run_check(args: argparse.Namespace) -> int:
     if not console.is_terminal:
         console = Console(width=160)
     console.print(table)
+    return 0
+
+
+def run_export_human(args: argparse.Namespace) -> int:
+    from ahtbench.web import export
+
+    if args.format == "jsonl":
+        n = export.export_jsonl(args.db, args.out, args.study, args.include_short)
+        print(f"{n} games -> {args.out}")
+        return 0
+    n, npz = export.export_carroll(args.db, args.out, args.split, args.study, args.include_short)
+    print(
+        f"{n} games -> {npz.parent} (Carroll et al.'s trials format and the project format); "
+        f"train BC partners on them: AHTBENCH_DATA={args.out} ahtbench train-partners bc "
+        f"--splits {args.split} --out DIR"
+    )
     return 0

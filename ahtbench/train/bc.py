@@ -255,7 +255,8 @@ def dataset(
     drop_joint_waits: bool = False,
     val_block: int = BCConfig.val_block,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Both seats' samples of a layout's games.
+    """Both seats' samples of a layout's games (only the people's seats where
+    `games.is_human` says which).
 
     Args:
         games: one layout's recorded transitions.
@@ -273,7 +274,11 @@ def dataset(
     actions = games.actions[keep]
     y = np.concatenate([actions[:, 0], actions[:, 1]])
     block = games.trial[keep] * 100_000 + games.step[keep] // val_block
-    return x, y, np.concatenate([block, block])
+    block = np.concatenate([block, block])
+    if games.is_human is not None:  # games of a person with an agent: the person's seat only
+        human = np.concatenate([games.is_human[keep, 0], games.is_human[keep, 1]])
+        x, y, block = x[human], y[human], block[human]
+    return x, y, block
 
 
 def _split(block: np.ndarray, config: BCConfig) -> np.ndarray:

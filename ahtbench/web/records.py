@@ -334,9 +334,11 @@ def game_rows(db: sqlite3.Connection, where: str = "1", params: tuple = ()) -> l
 
 
 def step_rows(db: sqlite3.Connection, game_id: int) -> list[tuple]:
-    """(step, action0, action1, agent_missed, human_ms, latency_ms, reward, state) of a game."""
+    """(step, action0, action1, agent_missed, agent_lag, human_ms, latency_ms, reward, state)
+    of every step of a game."""
     return db.execute(
-        "SELECT step, action0, action1, agent_missed, human_ms, latency_ms, reward, state "
+        "SELECT step, action0, action1, agent_missed, agent_lag, human_ms, latency_ms, reward, "
+        "state "
         "FROM human_steps WHERE game_id = ? ORDER BY step",
         (game_id,),
     ).fetchall()
@@ -351,7 +353,7 @@ def replay_game(db: sqlite3.Connection, game_id: int) -> ReplayCheck:
     initial_exact = encode_state(state) == game["initial_state"]
     exact = 0
     steps = step_rows(db, game_id)
-    for step, a0, a1, _, _, _, reward, blob in steps:
+    for step, a0, a1, *_, reward, blob in steps:
         state, r, _, _ = engine.step(state, np.array([[a0, a1]], np.int64))
         exact += encode_state(state) == blob and float(r[0]) == reward
         if encode_state(state) != blob:  # go on from the recorded state: count each transition
