@@ -358,3 +358,32 @@ def test_nothing_of_the_submission_outlives_a_killed_evaluator_under_bwrap(tmp_p
     for pid in alive:  # do not leave them behind for the rest of the run
         os.kill(pid, signal.SIGKILL)
     assert alive == []
+
+
+# -- speed (pytest-benchmark; measured with --benchmark-enable, see the README) -----------------
+
+
+@pytest.mark.parametrize("level", LEVELS)
+def test_bench_sandbox_start_and_load(benchmark, level):
+    """Starting a submission process and loading the bundled random agent, then closing it."""
+    benchmark.group = "sandbox start + load + close"
+    submission = inspect_submission(REPO / "agents" / "examples" / "random_agent.py")
+
+    def start_and_load():
+        with Sandbox(submission, Limits(isolation=level)) as sandbox:
+            sandbox.load("cramped_room")
+
+    benchmark.pedantic(start_and_load, rounds=10, warmup_rounds=1)
+
+
+@pytest.mark.parametrize("level", LEVELS)
+def test_bench_sandbox_act_on_200_games(benchmark, level):
+    """One act() round trip of the bundled random agent on 200 cramped_room games."""
+    benchmark.group = "sandbox act, 200 games"
+    submission = inspect_submission(REPO / "agents" / "examples" / "random_agent.py")
+    obs = _obs(200)
+    with Sandbox(submission, Limits(isolation=level)) as sandbox:
+        agent = sandbox.agent("cramped_room")
+        agent.reset(200, 0)
+        actions = benchmark(agent.act, obs)
+    assert actions.shape == (200,)

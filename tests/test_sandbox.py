@@ -21,7 +21,7 @@ from ahtbench.nets import ActorCritic, PolicyConfig
 from ahtbench.overcooked import engine
 from ahtbench.overcooked.layouts import get_layout
 from ahtbench.overcooked.observe import observe
-from ahtbench.sandbox import Limits, Sandbox
+from ahtbench.sandbox import Limits, Sandbox, isolation
 from ahtbench.store import Store
 from ahtbench.submission import SubmissionError, inspect_submission, load_factory
 
@@ -33,6 +33,8 @@ FAKE = "tests.fixtures.fake_partners"
 WRITES_FILES = Limits(isolation="process")
 BASE_ARGS = ["--registry", FAKE, "--layouts", "cramped_room", "--partners", "idle*"]
 BASE_ARGS += ["--episodes", "2"]  # 4 games per act call
+# The strongest level here, named: where auto falls back it adds a warning line to stderr.
+BASE_ARGS += ["--isolation", "bwrap" if isolation.bwrap_problem() is None else "process"]
 
 OK_AGENT = """
 import numpy as np

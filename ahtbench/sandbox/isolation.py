@@ -119,6 +119,16 @@ def readable_paths(package_root: Path, submission_folder: Path, declared: tuple[
     return kept
 
 
+def check_folder(submission_folder: Path) -> None:
+    """Raise UserError for a folder that bwrap cannot bind beside the sandbox's /tmp."""
+    folder = os.path.realpath(submission_folder)
+    if folder in ("/", WORKDIR) or WORKDIR.startswith(folder + os.sep):
+        raise UserError(
+            f"--isolation bwrap cannot show the folder {folder} to the submission without "
+            "hiding its private /tmp; move the agent file into a folder of its own"
+        )
+
+
 def bwrap_prefix(
     package_root: Path,
     submission_folder: Path,
@@ -127,12 +137,7 @@ def bwrap_prefix(
     info_fd: int,
 ) -> list[str]:
     """The ``bwrap ...`` arguments that go before the submission process's own command line."""
-    folder = os.path.realpath(submission_folder)
-    if folder in ("/", WORKDIR) or WORKDIR.startswith(folder + os.sep):
-        raise UserError(
-            f"--isolation bwrap cannot show the folder {folder} to the submission without "
-            "hiding its private /tmp; move the agent file into a folder of its own"
-        )
+    check_folder(submission_folder)
     args = [shutil.which("bwrap") or "bwrap", *_namespace_options()]
     args += ["--size", str(memory_mb << 20), "--tmpfs", WORKDIR]
     for link in ("bin", "lib", "lib32", "lib64", "sbin"):  # merged-/usr systems link these

@@ -75,6 +75,8 @@ class Sandbox:
     # -- process lifetime ------------------------------------------------------------------------
 
     def _start(self) -> None:
+        if self.isolation == "bwrap":
+            isolation.check_folder(self.submission.path.parent)
         to_child_r, to_child_w = os.pipe()
         from_child_r, from_child_w = os.pipe()
         self._mem_fd = channel.memory_file()
@@ -128,6 +130,14 @@ class Sandbox:
                 cwd=self._workdir,
                 env=env,
             )
+        except OSError as err:
+            for fd in (to_child_w, from_child_r, self._mem_fd, info_r):
+                if fd is not None:
+                    os.close(fd)
+            shutil.rmtree(self._workdir, ignore_errors=True)
+            raise SubmissionError(
+                f"{self.submission.describe()}: cannot start its process ({err})"
+            ) from None
         finally:
             for fd in fds[:2] + fds[3:]:
                 os.close(fd)
@@ -171,7 +181,8 @@ class Sandbox:
         proc = self._proc
         if proc is None:
             return
-        if self.isolation == "process":  # bwrap's PID namespace does this itself
+        # Only while it is alive (and not reaped): a reaped PID may belong to someone else now.
+        if proc.poll() is None and self.isolation == "process":  # bwrap's PID namespace does it
             _kill_tree(proc.pid)
         try:
             os.killpg(proc.pid, signal.SIGKILL)
