@@ -1088,5 +1088,5 @@ def test_an_entry_not_above_the_floor_rows_is_named(tmp_path):
         _add(s, "BR(8)", "/repo/agents/reference/br8.py", 150)
     board = lb.leaderboard(lb.load_results([path]))
     assert set(board.below_floor()) == {("SP", lay) for lay in LAYOUTS}
-    assert "Not above both floor rows" in fmt.below_floor_text(board)
+    assert "Not above every floor row" in fmt.below_floor_text(board)
     assert "SP" in fmt.below_floor_text(board) and "BR(8)" not in fmt.below_floor_text(board)

@@ -181,8 +181,8 @@ def below_floor_text(lb: Leaderboard) -> str:
         by_layout.setdefault(lay, []).append(name)
     parts = "; ".join(f"{lay}: {', '.join(names)}" for lay, names in by_layout.items())
     return (
-        "Not above both floor rows (they learned nothing there that doing nothing or acting at "
-        f"random would not): {parts}."
+        "Not above every floor row (on that layout they learned nothing that doing nothing or "
+        f"acting at random would not): {parts}."
     )
 
 
