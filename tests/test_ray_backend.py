@@ -210,3 +210,14 @@ def test_the_driver_keeps_relayed_resume_files_where_the_local_command_does(tmp_
     assert run.resume_file.read_bytes() == b"state" and rows == [("t", 1, {"u": 1})]
     _relay_to_driver(({"k": None}, []), {"k": run}, None)  # removed by the task: gone here too
     assert not run.resume_file.exists()
+
+
+def test_an_address_where_no_cluster_listens_fails_in_one_line_at_once():
+    import socket
+
+    pytest.importorskip("ray", reason="Ray is not installed here: pip install -e '.[ray]'")
+    with socket.socket() as s:  # a port that was free a moment ago: nothing listens there now
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with pytest.raises(UserError, match=f"no Ray cluster answers at 127.0.0.1:{port}"):
+        open_backend(BackendChoice("ray", f"127.0.0.1:{port}"), 1)

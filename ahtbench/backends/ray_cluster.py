@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import os
+import socket
 from collections.abc import Callable
 from concurrent.futures import Future
 from typing import Any
@@ -14,6 +15,7 @@ from ahtbench.errors import UserError
 # Ray retries a task whose worker process or node died this many times (application errors
 # are never retried: a submission that fails, fails the same way again).
 MAX_RETRIES = 3
+CONNECT_TIMEOUT_S = 10.0
 
 
 class BackendError(UserError):
@@ -27,6 +29,21 @@ def import_ray():
     except ImportError:
         raise UserError(RAY_INSTALL_HINT) from None
     return ray
+
+
+def _check_reachable(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+    """Fail in one line, and soon, where nothing listens at a host:port address (ray.init
+    itself waits minutes for a cluster that is not there)."""
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit() or "://" in address:
+        return  # "auto", ray://..., or a form Ray checks itself
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as err:
+        raise UserError(
+            f"no Ray cluster answers at {address} ({err.strerror or err}); start one there with "
+            "`ray start --head`, or check --address / RAY_ADDRESS"
+        ) from None
 
 
 _INITIALIZED: set[str] = set()
@@ -62,6 +79,8 @@ class RayBackend:
         self._owns_connection = not ray.is_initialized()
         target = address or os.environ.get("RAY_ADDRESS")
         if self._owns_connection:
+            if target:
+                _check_reachable(target)
             options: dict[str, Any] = {"logging_level": logging.WARNING, "log_to_driver": False}
             try:
                 if target:
