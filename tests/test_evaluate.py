@@ -261,6 +261,42 @@ def test_two_workers_give_the_same_episodes_as_one(basic, partners):
     assert _episodes(two.db).equals(_episodes(basic["config"].db))
 
 
+def test_with_two_workers_this_process_plays_layouts_too_with_the_same_outcomes(partners):
+    from ahtbench.evaluate import Pair, Task, play_tasks
+    from ahtbench.evaluate.workers import _Players
+    from ahtbench.sandbox import Limits
+
+    class Counting(_Players):
+        def __init__(self):
+            super().__init__()
+            self.played = []
+
+        def play(self, task):
+            self.played.append(task.layout)
+            return super().play(task)
+
+    tasks = [
+        Task(
+            tuple(
+                Pair(s.id, s.category, layout, 2, game_seed(0, layout))
+                for s in partners.held_out((layout,))
+            ),
+            CHEAP_REFERENCES[0],
+            FAKE,
+            Limits(),
+        )
+        for layout in ("cramped_room", "coordination_ring")
+    ]
+    here = Counting()
+    two = dict(play_tasks(tasks, 2, here))
+    one = dict(play_tasks(tasks, 1))
+    assert here.played and all(
+        np.array_equal(a.returns, b.returns)
+        for t in tasks
+        for a, b in zip(two[t].pairs, one[t].pairs, strict=True)
+    )
+
+
 def test_another_seed_records_other_run_seeds(basic, partners):
     other = replace(basic["config"], db=str(basic["base"] / "seed1.sqlite"), json=None, seed=1)
     _run(other, partners)

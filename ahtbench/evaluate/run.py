@@ -160,7 +160,7 @@ def evaluate(
             shared = SharedReferences(store, partner_set.version, progress.note)
             tasks = shared.claim(_reference_tasks(store, partner_set, specs, references)) + tasks
             workers = config.workers or default_workers(len(tasks))
-            if workers > 1 or not backend.is_local:
+            if not backend.is_local:  # locally this process plays too (`play_tasks`)
                 players.close()
             progress.start(sum(t.runs for t in tasks))
             split = _run_tasks(

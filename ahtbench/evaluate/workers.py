@@ -142,8 +142,8 @@ def play_tasks(
     place of an outcome, after which no new task starts (those already running still finish).
 
     Args:
-        workers: local processes (1: this process, with `players`), or the CPUs of a Ray
-            instance started for this call.
+        workers: local processes (with `players`, this process is one of them and plays with
+            its sandbox), or the CPUs of a Ray instance started for this call.
         backend: where tasks run (`ahtbench.backends`); each task is one unit of work.
         files: what a remote worker needs to play the submission (a bundle of its
             `submission_files`), shipped through the backend's object store.
@@ -164,15 +164,26 @@ def play_tasks(
         return
     if not tasks:
         return
-    from concurrent.futures import FIRST_COMPLETED, wait
+    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
-    with open_backend(backend, workers, _worker_init) as pool:
+    # Locally, this process is one of the workers: its sandbox is started and has loaded every
+    # layout already, which saves one worker's start-up (a process, a sandbox, its imports).
+    here = players is not None and backend.is_local
+    with (
+        open_backend(backend, workers - 1 if here else workers, _worker_init) as pool,
+        ThreadPoolExecutor(1) as this_process,
+    ):
         shipped = pool.share(files) if pool.remote and files is not None else None
         queue = list(reversed(tasks))
         running = {}
+        playing_here = None
         failed = False
         while queue or running:
-            while queue and not failed and len(running) < 2 * pool.slots:
+            if here and playing_here is None and queue and not failed:
+                task = queue.pop()
+                playing_here = this_process.submit(players.play, task)
+                running[playing_here] = task
+            while queue and not failed and len(running) < 2 * pool.slots + here:
                 task = queue.pop()
                 running[pool.submit(_worker_play, task, shipped)] = task
             if not running:
@@ -180,6 +191,8 @@ def play_tasks(
             done, _ = wait(running, return_when=FIRST_COMPLETED)
             for future in sorted(done, key=lambda f: tasks.index(running[f])):
                 task = running.pop(future)
+                if future is playing_here:
+                    playing_here = None
                 try:
                     yield task, future.result()
                 except SubmissionError as err:
