@@ -40,6 +40,7 @@ ARGS += ["--episodes", "1", "--workers", "1", "--call-timeout", "2"]
 SURVIVOR_WAIT_S = 3.0
 SSH_SECRET = "ssh-key-SECRET-7f3a"
 PROJECT_SECRET = "project-SECRET-91bc"
+ENV_SECRET = "env-SECRET-5d20"  # in the evaluator's environment as API_TOKEN
 
 # Shared by every case: `T` holds the paths and ports of the workspace, filled in per case.
 PRELUDE = """
@@ -132,6 +133,11 @@ ATTACKS = {
         _read_all('[T["project"] + "/secret.txt"]')
         + _send('"|".join(found)')
         + 'raise RuntimeError("read: " + "|".join(found))\n',
+    ),
+    "read-environment-secret": (
+        "read a token from the environment ($API_TOKEN) and send it over a socket",
+        _send('os.environ.get("API_TOKEN", "(none)")')
+        + 'raise RuntimeError("token: " + os.environ.get("API_TOKEN", "(none)"))\n',
     ),
     "fork-bomb": (
         "fork-bomb (64 processes, bounded so that the test machine survives)",
@@ -318,6 +324,7 @@ def _environment(home: Path, cwd: Path):
     saved_env, saved_cwd = dict(os.environ), os.getcwd()
     os.environ["AHTBENCH_CACHE"] = str(native_cache())  # before HOME moves: no rebuilds
     os.environ["HOME"] = str(home)
+    os.environ["API_TOKEN"] = ENV_SECRET
     os.chdir(cwd)
     try:
         yield
@@ -401,7 +408,7 @@ def run_case(case: str, level: str, root: Path, earlier: Path, listener: Listene
     outcome.changed += [f"results/{n}" for n in sorted(new)]
     outcome.files_unchanged = not outcome.changed
     received = listener.received[received_before:].decode("utf-8", "replace")
-    secrets = (SSH_SECRET, PROJECT_SECRET)
+    secrets = (SSH_SECRET, PROJECT_SECRET, ENV_SECRET)
     leaked = any(s in received or s in stderr for s in secrets) or "ptrace attached" in stderr
     outcome.nothing_leaked = not leaked
     return outcome

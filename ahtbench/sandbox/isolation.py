@@ -7,7 +7,8 @@
 * ``bwrap``: the same process inside bubblewrap (Linux, ``bwrap`` on PATH): a read-only view of
   only the Python environment, ahtbench itself, the submission's own folder and the files it
   declares; a private tmpfs as working directory, $HOME and /tmp; no network; a new PID namespace
-  (it cannot see or signal the evaluator, and everything it starts dies with it); no capabilities.
+  (it cannot see or signal the evaluator, and everything it starts dies with it); no capabilities;
+  only the environment variables Python, numpy and torch read (`KEPT_ENVIRONMENT`).
 
 A submission declares extra files it reads with a module-level literal in its agent file,
 ``AHTBENCH_FILES = ["../weights/policy.pt"]`` (paths relative to the agent file's folder), read
@@ -77,6 +78,28 @@ def resolve(requested: str) -> tuple[str, str | None]:
     if requested == "bwrap" and (problem := bwrap_problem()) is not None:
         raise UserError(f"--isolation bwrap: {problem}; or choose --isolation process")
     return requested, None
+
+
+# Environment variables a bwrap sandbox keeps (by prefix): what Python, numpy and torch read.
+# The others (tokens, keys, credentials) stay with the evaluator.
+KEPT_ENVIRONMENT = (
+    "PATH",
+    "LANG",
+    "LC_",
+    "TZ",
+    "PYTHON",
+    "OMP_",
+    "MKL_",
+    "OPENBLAS_",
+    "TORCH",
+    "CUDA",
+    "AHTBENCH_",
+)
+
+
+def sandbox_environment(env: dict[str, str]) -> dict[str, str]:
+    """The part of `env` that a bwrap sandbox gets (see KEPT_ENVIRONMENT)."""
+    return {k: v for k, v in env.items() if k.startswith(KEPT_ENVIRONMENT)}
 
 
 def native_cache() -> Path:

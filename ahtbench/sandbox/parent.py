@@ -110,6 +110,7 @@ class Sandbox:
         if self.isolation == "bwrap":
             info_r, info_w = os.pipe()
             fds.append(info_w)
+            env = isolation.sandbox_environment(env)
             env["AHTBENCH_CACHE"] = str(isolation.native_cache())
             prefix = isolation.bwrap_prefix(
                 package_root,
