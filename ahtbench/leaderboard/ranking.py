@@ -58,6 +58,8 @@ class Row:
         categories, layouts: stats per partner category / layout (only groups it has).
         tasks: (layout, partner) -> (mean return, normalized score or NaN).
         episodes: its episodes in the selection.
+        human: (games, mean return, CI low, CI high) of its games with people (95% bootstrap
+            CI over games), or None where it has none.
     """
 
     rank: int | None
@@ -67,6 +69,7 @@ class Row:
     layouts: dict[str, stats.GroupStats]
     tasks: dict[TaskKey, tuple[float, float]]
     episodes: int
+    human: tuple[int, float, float, float] | None = None
 
     @property
     def name(self) -> str:
@@ -229,7 +232,16 @@ def _row(
         layouts={k[7:]: v for k, v in agg.items() if k.startswith("layout:")},
         tasks={t: (float(task_means[i]), float(scores[i])) for i, t in enumerate(tasks)},
         episodes=sum(len(c) for task in cells for c in task),
+        human=_human(sub.human, reps, random_state),
     )
+
+
+def _human(returns: np.ndarray, reps: int, random_state: int) -> tuple | None:
+    if not len(returns):
+        return None
+    boot = stats.bootstrap_ragged_means([returns], reps, random_state)[:, 0]
+    low, high = stats.percentile_ci(boot)
+    return len(returns), float(returns.mean()), float(low), float(high)
 
 
 def _row_order(row: Row) -> tuple:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 import sqlite3
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +19,7 @@ from ahtbench.overcooked.layouts import ALIASES, LAYOUTS
 from ahtbench.partners import REPO_ROOT, Category
 from ahtbench.store import Store
 from ahtbench.train.entries import ENTRIES
+from ahtbench.web.records import HUMAN_CATEGORIES, HUMAN_CATEGORY
 
 BUNDLED_DIR = REPO_ROOT / "leaderboard"
 BUNDLED_DB = BUNDLED_DIR / "results.sqlite"
@@ -59,6 +60,8 @@ class StoredSubmission:
         categories: (layout, partner id) -> partner category.
         run_seeds: (layout, seed) of every finished run.
         finished: ISO time of its newest finished run.
+        human: (G,) float64 returns of its complete 400-step games with people (`ahtbench
+            serve`, partner ``human:<study>``, all studies pooled); kept out of every score.
     """
 
     uid: str
@@ -71,6 +74,7 @@ class StoredSubmission:
     categories: dict[TaskKey, str]
     run_seeds: frozenset[tuple[str, int]]
     finished: str
+    human: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def tasks(self, layouts: Iterable[str], categories: Iterable[str]) -> list[TaskKey]:
         """(layout, partner) tasks with both seats stored, sorted as the evaluator sorts them."""
@@ -220,6 +224,10 @@ def load_results(paths: Sequence[str | Path], versions: tuple[str, str] | None =
     subs = pd.concat([f[1] for f in frames], ignore_index=True)
     eps = pd.concat([f[2] for f in frames], ignore_index=True)
     runs = pd.concat([f[3] for f in frames], ignore_index=True)
+    # Games with people are no partner task: they get their own column, never a score.
+    human_eps = eps[eps["category"] == HUMAN_CATEGORY]
+    eps = eps[~eps["category"].isin(HUMAN_CATEGORIES)]
+    runs = runs[~runs["category"].isin(HUMAN_CATEGORIES)]
     subs = subs[subs["uid"].isin(set(eps["uid"]))]
     if subs.empty:
         raise UserError(
@@ -274,6 +282,7 @@ def load_results(paths: Sequence[str | Path], versions: tuple[str, str] | None =
                 categories=categories[row.uid],
                 run_seeds=frozenset(seeds[row.uid]),
                 finished=str(finished.get(row.uid, "")),
+                human=human_eps.loc[human_eps["uid"] == row.uid, "return"].to_numpy(np.float64),
             )
         )
     return Results(tuple(submissions), *versions, sources, total - len(submissions))

@@ -113,6 +113,8 @@ def ranking_view(lb: Leaderboard) -> View:
     """Rank, name, overall normalized score with CI, IQM, mean return, one column per partner
     category and per layout (normalized scores), tasks covered and episodes."""
     headers = ("#", "entry", "type", "score [95% CI]", "IQM", "return")
+    with_people = any(r.human for r in lb.rows)
+    headers += ("human [95% CI] (n)",) if with_people else ()
     headers += lb.categories + lb.layouts + ("tasks", "episodes")
     numeric = (True, False, False) + (True,) * (len(headers) - 3)
     rows = []
@@ -126,6 +128,8 @@ def ranking_view(lb: Leaderboard) -> View:
             Cell(_f(o.iqm, 2), _num(o.iqm)),
             Cell(_f(o.mean_return, 1), _num(o.mean_return)),
         ]
+        if with_people:
+            cells.append(_human_cell(r.human))
         for group in (*(r.categories.get(c) for c in lb.categories),):
             cells.append(
                 Cell(_f(group.normalized, 2), _num(group.normalized)) if group else Cell("-")
@@ -151,9 +155,24 @@ def ranking_view(lb: Leaderboard) -> View:
         "compare on common ground. '-' in a cell: no result, or no informative partner in the "
         "group.",
         below_floor_text(lb),
+        HUMAN_TEXT if with_people else "",
         provenance_text(p),
     )
     return View("ranking", "Ranking", headers, numeric, tuple(rows), tuple(n for n in notes if n))
+
+
+HUMAN_TEXT = (
+    "human: mean return of the entry's complete 400-step games with people in `ahtbench serve` "
+    "(partner human:<study>, all studies pooled), its 95% bootstrap CI over games and the "
+    "number of games n; not part of any score."
+)
+
+
+def _human_cell(human: tuple[int, float, float, float] | None) -> Cell:
+    if human is None:
+        return Cell("-")
+    n, mean, low, high = human
+    return Cell(f"{mean:.1f} [{low:.1f}, {high:.1f}] ({n})", mean)
 
 
 def uninformative_text(lb: Leaderboard) -> str:

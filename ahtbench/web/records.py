@@ -34,6 +34,7 @@ from ahtbench.web.game import Game, decode_state, encode_state
 
 HUMAN_CATEGORY = "human"
 SHORT_CATEGORY = "human-short"
+HUMAN_CATEGORIES = (HUMAN_CATEGORY, SHORT_CATEGORY)
 
 TABLES = (
     """CREATE TABLE IF NOT EXISTS human_games (
