@@ -139,12 +139,45 @@ def test_evaluate_on_ray_equals_local_without_the_driver_files(loopback, local_r
     assert not ray.is_initialized(), "the backend closed this process's connection"
 
 
-def test_train_reference_on_ray_writes_the_local_checkpoint_bytes(loopback, tmp_path, monkeypatch):
+class _Interrupted(Exception):
+    pass
+
+
+def _interrupted_population_run(out: Path, group: list[int], after_update: int) -> None:
+    """What a driver killed mid-run leaves: the resume file of a smoke population group,
+    where `train-reference` keeps it, saved after `after_update` updates."""
+    from ahtbench.train import reference
+    from ahtbench.train.entries import BUDGETS
+    from ahtbench.train.ppo import train
+
+    def stop(row: dict) -> None:
+        if row["update"] == after_update:
+            raise _Interrupted
+
+    resume = reference.work_dir(out) / f"population-{reference._short_hash(group)}.resume.pt"
+    with pytest.raises(_Interrupted):
+        train(
+            reference._config("cramped_room", BUDGETS["smoke"], "sp_steps"),
+            members=len(group),
+            gammas=[reference._gamma_of(s) for s in group],
+            seeds=group,
+            resume_file=resume,
+            save_every_s=0.0,
+            on_update=stop,
+        )
+    assert resume.is_file()
+
+
+def test_train_reference_on_ray_writes_the_local_checkpoint_bytes_and_resumes(
+    loopback, tmp_path, monkeypatch
+):
     import torch
 
     from ahtbench.hashing import sha256_file
     from ahtbench.train.entries import BUDGETS
     from ahtbench.train.reference import train_reference
+
+    rows: list[tuple] = []
 
     def train(out: Path, backend: BackendChoice) -> dict[str, str]:
         train_reference(
@@ -152,6 +185,7 @@ def test_train_reference_on_ray_writes_the_local_checkpoint_bytes(loopback, tmp_
             ["sp", "br8", "br-hgamma"],  # population groups of 8 and 3, two best responses
             BUDGETS["smoke"],
             out,
+            progress=lambda task, total, row: rows.append((task, row["update"])),
             workers=1 if backend.is_local else 2,
             threads=1,
             training_seeds=[0],
@@ -165,11 +199,18 @@ def test_train_reference_on_ray_writes_the_local_checkpoint_bytes(loopback, tmp_
         with monkeypatch.context() as local_env:  # a cache of its own: nothing restored from it
             local_env.setenv("AHTBENCH_CACHE", str(tmp_path / "local-cache"))
             local = train(tmp_path / "local", LOCAL)
+        # The Ray run finds the group of 3 half trained by a driver that died.
+        _interrupted_population_run(
+            tmp_path / "ray" / "cramped_room" / "population", [100, 101, 102], 2
+        )
+        rows.clear()
         on_ray = train(tmp_path / "ray", loopback.ray)
     finally:
         torch.set_num_threads(threads)
     assert len(local) == 11 + 3
     assert on_ray == local
+    resumed = [update for task, update in rows if "100-102" in task]
+    assert resumed and resumed[0] == 3, "the group went on from its resume file (update 3 of 4)"
 
 
 DRIVER = """
