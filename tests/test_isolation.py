@@ -75,6 +75,19 @@ def test_isolation_table_lists_every_case_at_every_level(hostile):
     assert all(f"`--isolation {level}`" in table.splitlines()[0] for level in LEVELS)
 
 
+@pytest.mark.skipif(
+    not (HAS_BWRAP and os.geteuid() == 0 and not Path("/proc/sys/kernel/yama").exists()),
+    reason="the README's table documents a run as root, with bubblewrap and without Yama",
+)
+def test_readme_isolation_table_is_this_run(hostile):
+    readme = (REPO / "README.md").read_text()
+    start = readme.index("<!-- isolation-table:start -->\n") + len(
+        "<!-- isolation-table:start -->\n"
+    )
+    end = readme.index("<!-- isolation-table:end -->")
+    assert readme[start:end].strip() == suite.markdown_table(hostile, LEVELS)
+
+
 # -- choosing a level ----------------------------------------------------------------------------
 
 
