@@ -269,6 +269,32 @@ def test_a_killed_ray_driver_resumes_with_the_same_numbers(loopback, local_resul
     assert _episodes(db) == local_results
 
 
+def test_a_submission_failing_on_a_worker_stops_the_run_with_its_one_line_error(loopback, tmp_path):
+    from ahtbench.submission import SubmissionError
+
+    agent = tmp_path / "broken" / "broken_agent.py"
+    agent.parent.mkdir()
+    agent.write_text(
+        "from ahtbench.agent import IdleAgent\n"
+        "class Broken(IdleAgent):\n"
+        "    def act(self, obs):\n"
+        "        raise RuntimeError('kaput')\n"
+        "def make_agent(layout):\n"
+        "    return Broken()\n"
+    )
+    db = tmp_path / "ray.sqlite"
+    with pytest.raises(SubmissionError, match="kaput") as err:
+        evaluate(_config(agent, db, TWO_LAYOUTS, loopback.ray), references=CHEAP_REFERENCES)
+    assert "\n" not in str(err.value)
+    con = sqlite3.connect(db)
+    try:
+        failed = con.execute("SELECT count(*) FROM runs WHERE status = 'failed'").fetchone()[0]
+    finally:
+        con.close()
+    assert failed >= 2, "the failed layout's runs are recorded as failed"
+    assert not ray.is_initialized()
+
+
 def test_a_worker_node_that_dies_mid_evaluation_leaves_the_same_numbers(
     loopback, local_results, tmp_path
 ):
