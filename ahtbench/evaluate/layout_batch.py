@@ -138,8 +138,8 @@ def play_layout(
             mine[:half], mine[half:] = obs[0, :half], obs[1, half:]
         t1 = time.perf_counter()
         for j, partner in enumerate(partners):
-            np.take(obs[1], slots[j, 0], axis=0, out=theirs[:n])
-            np.take(obs[0], slots[j, 1], axis=0, out=theirs[n:])
+            np.take(obs[1], slots[j, 0], axis=0, out=theirs[:n], mode="clip")
+            np.take(obs[0], slots[j, 1], axis=0, out=theirs[n:], mode="clip")
             p = validate_actions(partner.act(theirs), 2 * n, "partner")
             joint[slots[j, 0], 1] = p[:n]
             joint[slots[j, 1], 0] = p[n:]
