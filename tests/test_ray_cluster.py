@@ -269,6 +269,15 @@ def test_a_killed_ray_driver_resumes_with_the_same_numbers(loopback, local_resul
     assert _episodes(db) == local_results
 
 
+def test_partners_crossplay_on_ray_equals_local(loopback):
+    from ahtbench import partners
+
+    ids = ["chef/cramped_room-v1", "random/cramped_room-v1"]
+    local = partners.crossplay("cramped_room", ids, episodes=2, seed=1)
+    on_ray = partners.crossplay("cramped_room", ids, episodes=2, seed=1, backend=loopback.ray)
+    assert len(local) == 4 and on_ray.equals(local)
+
+
 def test_a_submission_failing_on_a_worker_stops_the_run_with_its_one_line_error(loopback, tmp_path):
     from ahtbench.submission import SubmissionError
 
