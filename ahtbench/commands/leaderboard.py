@@ -86,6 +86,15 @@ def register(subparsers) -> None:
         "partner, layout and seat)",
     )
     mode.add_argument(
+        "--human",
+        nargs="?",
+        const="*",
+        metavar="STUDY",
+        help="games with people from `ahtbench serve` instead: each agent's return with people "
+        "and every pair's difference A - B paired within participants, with bootstrap CIs "
+        "over participants (STUDY: one study; default: all studies pooled)",
+    )
+    mode.add_argument(
         "--refresh",
         action="store_true",
         help="re-evaluate the reference entries (agents/reference/<key>.py, skipping "
@@ -134,6 +143,12 @@ def run(args: argparse.Namespace) -> int:
         paths = [db]
     else:
         paths = [Path(p) for p in args.db] if args.db else lb.default_db_paths()
+    if args.human:
+        from ahtbench.web import report
+
+        study = report.study_report(paths, None if args.human == "*" else args.human)
+        view, csv_text = report.study_view(study), report.study_csv(study)
+        return _emit_single(view, csv_text, formats, out_dir, out, err)
     results = lb.load_results(paths)
 
     if args.compare:
