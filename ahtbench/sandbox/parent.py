@@ -456,14 +456,15 @@ def _kill_tree(root: int) -> None:
     Everything found is stopped first, then the tree is read again, so that nothing forks
     between the last look and the kill."""
     stopped: set[int] = set()
+    found = {root}
     for _ in range(100):
-        found = set(_descendants(root)) - stopped
-        if not found:
-            break
         for pid in found:
             with contextlib.suppress(OSError):
                 os.kill(pid, signal.SIGSTOP)
         stopped |= found
-    for pid in [root, *stopped]:
+        found = set(_descendants(root)) - stopped
+        if not found:
+            break
+    for pid in stopped:
         with contextlib.suppress(OSError):
             os.kill(pid, signal.SIGKILL)
