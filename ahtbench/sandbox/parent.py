@@ -147,12 +147,10 @@ class Sandbox:
         self._poller.register(from_child_r, select.POLLIN)
         self._drain = threading.Thread(target=self._drain_output, daemon=True)
         self._drain.start()
-        try:
-            # Start-up runs only ahtbench's own code: it has a fixed limit and uses no budget.
-            self._reply("start-up", STARTUP_S, budgeted=False)
-        finally:
-            if info_r is not None:
-                self._namespace_pid = _read_child_pid(info_r)
+        if info_r is not None:  # bwrap writes it before it starts the submission process
+            self._namespace_pid = _read_child_pid(info_r)
+        # Start-up runs only ahtbench's own code: it has a fixed limit and uses no budget.
+        self._reply("start-up", STARTUP_S, budgeted=False)
 
     def _drain_output(self) -> None:
         """Read what the submission prints (keeping the tail) and kill it past the cap.
