@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
+from pathlib import Path
 
 from rich.console import Console
 from rich.live import Live
@@ -17,10 +19,20 @@ from ahtbench.rollout import play
 BUILTIN_PLAYERS = {"random": RandomAgent, "idle": IdleAgent}
 
 
-def make_player(name: str, layout: str):
-    """A player by name: a built-in (random, idle) or, once registered, a partner id."""
+def make_player(name: str, layout: str, stack: contextlib.ExitStack | None = None):
+    """A player by name: a built-in (random, idle), an agent .py file or checkpoint .pt (played
+    in the evaluator's sandbox, closed with `stack`), or a partner id."""
     if name in BUILTIN_PLAYERS:
         return BUILTIN_PLAYERS[name](layout)
+    if Path(name).suffix in (".py", ".pt") or Path(name).exists():
+        from ahtbench.sandbox import Sandbox
+        from ahtbench.submission import inspect_submission
+
+        sandbox = Sandbox(inspect_submission(name))
+        if stack is not None:
+            stack.enter_context(sandbox)
+        sandbox.load(layout)  # a checkpoint of another layout fails here, in one line
+        return sandbox.agent(layout)
     try:
         from ahtbench import partners
     except ImportError:
@@ -35,7 +47,8 @@ def register(subparsers) -> None:
         "play",
         help="play one episode between two players and print the score",
         description="Play one 400-step episode between two players and print the score. "
-        "Players: random, idle, or a partner id from `ahtbench partners list`.",
+        "Players: random, idle, a partner id from `ahtbench partners list`, or your own agent "
+        ".py file or checkpoint .pt (run in the evaluator's sandbox), in either seat.",
     )
     p.add_argument(
         "--layout", default="cramped_room", help="layout name or grid file (default: cramped_room)"
@@ -59,7 +72,12 @@ def run(args: argparse.Namespace) -> int:
     names = [n.strip() for n in args.agents.split(",")]
     if len(names) != 2:
         raise UserError(f"--agents takes two players separated by a comma, got {args.agents!r}")
-    seat0, seat1 = (make_player(n, layout.name) for n in names)
+    with contextlib.ExitStack() as stack:
+        seat0, seat1 = (make_player(n, layout.name, stack) for n in names)
+        return _play(args, layout, names, seat0, seat1)
+
+
+def _play(args: argparse.Namespace, layout, names: list[str], seat0, seat1) -> int:
     console = Console()
     if args.render and console.is_terminal:
         with Live(console=console, auto_refresh=False) as live:
