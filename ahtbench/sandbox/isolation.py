@@ -104,10 +104,9 @@ def sandbox_environment(env: dict[str, str]) -> dict[str, str]:
 
 def native_cache() -> Path:
     """Where ahtbench keeps its compiled C paths (`ahtbench.native`)."""
-    from ahtbench import native
+    from ahtbench.native import cache_dir
 
-    # cache_dir is public in newer ahtbench.native; _cache_dir before
-    return (getattr(native, "cache_dir", None) or native._cache_dir)()
+    return cache_dir()
 
 
 def _namespace_options() -> list[str]:
