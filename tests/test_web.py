@@ -369,3 +369,25 @@ def test_a_token_guards_the_page_and_the_socket(tmp_path):
 
         with pytest.raises(websockets.exceptions.WebSocketException):
             asyncio.run(refused())
+
+
+def test_watch_shows_two_agents_playing_and_stores_nothing(tmp_path):
+    db = tmp_path / "r.sqlite"
+
+    async def watch(address):
+        frames = []
+        async with websockets.connect(f"ws://{address}/ws") as ws:
+            await ws.send(json.dumps({"type": "start", "participant": None}))
+            while True:
+                message = json.loads(await ws.recv())
+                frames.append(message)
+                if message["type"] == "end":
+                    return frames
+
+    options = ("--watch", "random,reference:chef", "--steps", "30", *FAST)
+    with serving(db, *options) as address:
+        messages = asyncio.run(watch(address))
+    assert messages[0]["watch"] == ["random", "reference:chef"]
+    assert sum(m["type"] == "frame" for m in messages) == 31
+    assert messages[-1]["status"] == "complete"
+    assert not db.exists()

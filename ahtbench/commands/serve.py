@@ -39,6 +39,12 @@ def register(subparsers) -> None:
         "evaluator's sandbox), a reference entry (sp, br8, ...), or reference:chef, random, "
         "idle; NAME=AGENT stores it under NAME (default: reference:chef)",
     )
+    p.add_argument(
+        "--watch",
+        metavar="A,B",
+        help="instead of a study, show two agents (any of what --agents takes) playing each "
+        "other in the page, for debugging by eye; nothing is stored",
+    )
     add_list_option(
         p,
         "--layouts",
@@ -150,6 +156,12 @@ def build_config(args: argparse.Namespace):
             layouts.append(layout.name)
     limits = Limits(load_s=args.load_timeout, call_s=args.call_timeout)
     version = PartnerSet().version
+    watch = None
+    if args.watch:
+        names = [n.strip() for n in args.watch.split(",")]
+        if len(names) != 2 or not all(names):
+            raise UserError(f"--watch takes two agents separated by a comma, got {args.watch!r}")
+        watch = tuple(resolve_agent(n, version, limits) for n in names)
     agents = tuple(resolve_agent(a, version, limits) for a in args.agents)
     names = [a.name for a in agents]
     if len(set(names)) != len(names):
@@ -164,6 +176,7 @@ def build_config(args: argparse.Namespace):
         games_per_participant=args.games,
         token=args.token,
         limits=limits,
+        watch=watch,
     )
     if not config.pairs:
         raise UserError("none of --agents plays any of --layouts (a checkpoint plays only its own)")

@@ -65,6 +65,8 @@ class ServeConfig:
         games_per_participant: games each participant plays (default: one per agent and layout).
         token: access token every request must carry (required off loopback), or None.
         limits: the sandbox limits (the evaluator's by default).
+        watch: two agents to show playing each other instead (for debugging by eye; nothing
+            is stored).
     """
 
     agents: tuple[AgentSpec, ...]
@@ -76,6 +78,7 @@ class ServeConfig:
     games_per_participant: int | None = None
     token: str | None = None
     limits: Limits = field(default_factory=Limits)
+    watch: tuple[AgentSpec, AgentSpec] | None = None
 
     @property
     def pairs(self) -> list[tuple]:
@@ -92,10 +95,13 @@ class _Server:
 
     def __init__(self, config: ServeConfig) -> None:
         self.config = config
-        self.store = GameStore(config.db)
-        self.submission_ids = [
-            self.store.call(self.store.submission_id, a.record).result() for a in config.agents
-        ]
+        self.store: GameStore | None = None
+        self.submission_ids: list[int] = []
+        if config.watch is None:  # watching two agents stores nothing
+            self.store = GameStore(config.db)
+            self.submission_ids = [
+                self.store.call(self.store.submission_id, a.record).result() for a in config.agents
+            ]
         self.games_running = 0
 
 
@@ -115,6 +121,7 @@ class _Connection:
         self._tokens = RATE_PER_S
         self._refilled = time.perf_counter()
         self.flooded = False
+        self.watched = 0
 
     # -- reading ---------------------------------------------------------------------------
 
@@ -203,7 +210,8 @@ class _Connection:
                 participant = await self.start_requests.get()
                 if participant is None:
                     break
-                if not await self.play(participant):
+                playing = self.watch() if self.config.watch else self.play(participant)
+                if not await playing:
                     break
         finally:
             reader.cancel()
@@ -262,29 +270,7 @@ class _Connection:
                 await asyncio.wait_for(asyncio.wrap_future(seat.start()), wait)
             except TimeoutError:
                 seat.error = f"{spec.name}: did not start within {wait:g} s"
-            seat.ask(game.agent_obs(), 0)
-            self.take_key()
-            self.frame_sent = time.perf_counter()
-            await self.send(game.frame())
-            t0 = time.perf_counter()
-            late_s = LATE_SHARE * config.tick_s
-            for k in range(1, config.steps + 1):
-                scheduled = t0 + k * config.tick_s
-                await asyncio.sleep(max(0.0, scheduled - time.perf_counter()))
-                if self.closed:
-                    break
-                human, human_ms = self.take_key()
-                agent, missed, lag = seat.take(k - 1)
-                game.step(human, agent, missed, human_ms, lag)
-                if k < config.steps:
-                    seat.ask(game.agent_obs(), k)
-                self.frame_sent = time.perf_counter()
-                sent = await self.send(game.frame())
-                latency = time.perf_counter() - scheduled
-                game.note_latency(latency * 1000)
-                late += latency > late_s
-                if not sent:
-                    break
+            late = await self.ticks(game, seat)
         finally:
             seat.close()
             if game.done and seat.error is None:
@@ -312,6 +298,79 @@ class _Connection:
         await self.send({**end, "game": game_id})
         return not self.closed
 
+    async def ticks(self, game: Game, seat: AgentSeat, watched: AgentSeat | None = None) -> int:
+        """Step `game` once a tick until it ends or the client goes; returns the late ticks.
+
+        The person's seat takes their keys, or, when watching two agents, `watched`'s answers.
+        """
+        tick_s = self.config.tick_s
+        seat.ask(game.agent_obs(), 0)
+        if watched is not None:
+            watched.ask(game.seat_obs(game.human_seat), 0)
+        self.take_key()
+        self.frame_sent = time.perf_counter()
+        await self.send(game.frame())
+        t0 = time.perf_counter()
+        late = 0
+        for k in range(1, game.steps + 1):
+            scheduled = t0 + k * tick_s
+            await asyncio.sleep(max(0.0, scheduled - time.perf_counter()))
+            if self.closed:
+                break
+            human, human_ms = self.take_key()
+            if watched is not None:
+                human, _, _ = watched.take(k - 1)
+            agent, missed, lag = seat.take(k - 1)
+            game.step(human, agent, missed, human_ms, lag)
+            if k < game.steps:
+                seat.ask(game.agent_obs(), k)
+                if watched is not None:
+                    watched.ask(game.seat_obs(game.human_seat), k)
+            self.frame_sent = time.perf_counter()
+            sent = await self.send(game.frame())
+            latency = time.perf_counter() - scheduled
+            game.note_latency(latency * 1000)
+            late += latency > LATE_SHARE * tick_s
+            if not sent:
+                break
+        return late
+
+    async def watch(self) -> bool:
+        """Play the two watched agents against each other once (nothing is stored)."""
+        config = self.config
+        layout = get_layout(config.layouts[self.watched % len(config.layouts)])
+        self.watched += 1
+        game = Game(layout, secrets.randbelow(1 << 62), 0, config.steps)
+        seats = [
+            AgentSeat(a, layout.name, secrets.randbelow(1 << 31), config.limits)
+            for a in config.watch
+        ]
+        try:
+            await self.send(
+                {
+                    "type": "game",
+                    "watch": [a.name for a in config.watch],
+                    "participant": None,
+                    "game": self.watched,
+                    "games": self.watched,
+                    "seat": -1,
+                    "tick_ms": config.tick_s * 1000,
+                    "steps": config.steps,
+                    "layout": game.layout_message(),
+                }
+            )
+            for seat in seats:
+                await asyncio.wrap_future(seat.start())
+            await self.ticks(game, seats[1], watched=seats[0])
+        finally:
+            for seat in seats:
+                seat.close()
+        errors = [s.error for s in seats if s.error]
+        status = "complete" if game.done and not errors else "failed" if errors else "incomplete"
+        await self.send({"type": "end", "score": game.score, "status": status,
+                         "reason": "; ".join(errors) or None, "game": 0})  # fmt: skip
+        return not self.closed
+
 
 def create_app(config: ServeConfig) -> Starlette:
     """The ASGI app for one study: the page at ``/`` and the game socket at ``/ws``."""
@@ -325,7 +384,8 @@ def create_app(config: ServeConfig) -> Starlette:
     async def index(request: Request):
         if not authorized(request.query_params):
             return PlainTextResponse("this server needs ?token=...", status_code=403)
-        return HTMLResponse(page.render(config.study, config.tick_s, config.steps))
+        watch = config.watch is not None
+        return HTMLResponse(page.render(config.study, config.tick_s, config.steps, watch))
 
     async def socket(ws: WebSocket):
         if not authorized(ws.query_params):
@@ -341,7 +401,8 @@ def create_app(config: ServeConfig) -> Starlette:
         try:
             yield
         finally:
-            server.store.close()
+            if server.store is not None:
+                server.store.close()
 
     return Starlette(
         routes=[Route("/", index), WebSocketRoute("/ws", socket)],

@@ -112,7 +112,11 @@ class Game:
 
     def agent_obs(self) -> np.ndarray:
         """(1, H, W, 26) uint8 copy of the agent seat's view of the current state."""
-        return self.obs[self.agent_seat].copy()
+        return self.seat_obs(self.agent_seat)
+
+    def seat_obs(self, seat: int) -> np.ndarray:
+        """(1, H, W, 26) uint8 copy of one seat's view of the current state."""
+        return self.obs[seat].copy()
 
     def step(
         self,

@@ -50,6 +50,7 @@ described above.</label></p>
 <section id="play">
 <div id="hud"><span>Game <span id="game-no">1</span> of <span id="games">1</span></span>
 <span>Score: <b id="score">0</b></span><span>Time left: <b id="time-left">0</b> s</span></div>
+<div id="names"></div>
 <canvas id="kitchen" width="320" height="256"></canvas>
 <p id="status"></p>
 </section>
@@ -71,6 +72,7 @@ const KEYS = {ArrowUp: 0, ArrowDown: 1, ArrowRight: 2, ArrowLeft: 3, " ": 5};
 const COUNTER = 1, ONION_PILE = 5, PLATE_PILE = 6, SERVING = 7, POT = 8;
 const FACING = [[0, -1], [0, 1], [1, 0], [-1, 0]];
 const COLORS = ["#2a6fdb", "#d6336c"];
+const WATCH = __WATCH__;  // two agents play each other; the page only shows them
 let ws = null, layout = null, seat = 0, tickMs = 150, steps = 400, participant = null;
 try { participant = localStorage.getItem("ahtbench-participant"); } catch (e) {}
 
@@ -144,7 +146,8 @@ function drawPlayer(ctx, p, index) {
   ctx.closePath(); ctx.fillStyle = COLORS[index]; ctx.fill();
   circle(ctx, x, y, 17, COLORS[index], index === seat ? "#111" : null);
   if (index === seat) circle(ctx, x, y, 21, null, "#111");
-  label(ctx, index === seat ? "you" : "AI", x, y - (p.held ? 9 : 0), "#fff", 11);
+  const name = WATCH ? ["A", "B"][index] : index === seat ? "you" : "AI";
+  label(ctx, name, x, y - (p.held ? 9 : 0), "#fff", 11);
   if (p.held) drawItem(ctx, p.held, x + 11, y + 11, 8);
 }
 function draw(frame) {
@@ -172,6 +175,9 @@ function connect() {
       document.getElementById("game-no").textContent = String(m.game);
       document.getElementById("games").textContent = String(m.games);
       document.getElementById("status").textContent = "";
+      if (m.watch) {
+        document.getElementById("names").textContent = "A: " + m.watch[0] + ", B: " + m.watch[1];
+      }
       document.body.dataset.state = "playing";
       show("play");
     } else if (m.type === "frame") { draw(m); }
@@ -194,11 +200,12 @@ document.getElementById("agree").addEventListener("change", (e) => {
   document.getElementById("start").disabled = !e.target.checked;
 });
 document.getElementById("start").addEventListener("click", () => { connect(); });
+if (WATCH) { connect(); }
 document.getElementById("next").addEventListener("click", () => {
   send({type: "start", participant: participant});
 });
 document.addEventListener("keydown", (e) => {
-  if (!(e.key in KEYS) || document.body.dataset.state !== "playing") return;
+  if (WATCH || !(e.key in KEYS) || document.body.dataset.state !== "playing") return;
   e.preventDefault();
   send({type: "action", action: KEYS[e.key]});
 });
@@ -207,8 +214,11 @@ document.addEventListener("keydown", (e) => {
 """
 
 
-def render(study: str, tick_s: float, steps: int) -> str:
-    """The page for one study (its name is shown; the game's length in seconds is stated)."""
-    return _PAGE.replace("__STUDY__", html.escape(study)).replace(
-        "__SECONDS__", f"{steps * tick_s:.0f}"
+def render(study: str, tick_s: float, steps: int, watch: bool = False) -> str:
+    """The page for one study (its name is shown; the game's length in seconds is stated);
+    with `watch`, the page of `serve --watch`: no consent, no keys, it starts at once."""
+    return (
+        _PAGE.replace("__STUDY__", html.escape(study))
+        .replace("__SECONDS__", f"{steps * tick_s:.0f}")
+        .replace("__WATCH__", "true" if watch else "false")
     )
