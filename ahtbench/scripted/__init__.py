@@ -25,6 +25,11 @@ aside now and then, since it may stand on the one cell the partner needs.
 Everything is vectorised over the batch (no Python loop over games); the state kept between
 steps is a few (B,) arrays. `ChefConfig` holds the bias parameters (myopic horizon, anticipation,
 sub-task preference, known latency) that `ahtbench.biases` builds its chef variants from.
+
+Modules: `config` (ChefConfig, Preference), `scene` (decoding the observation), `tables` (the
+per-layout walks), `chef` (ScriptedChef, numpy), and `chef.c` with `native_chef`: the same
+decisions game by game in C, built by `ahtbench.native` and used where it builds
+(`implementation()` says which runs; the tests compare both over whole episodes).
 """
 
 from ahtbench.scripted.chef import ScriptedChef, implementation
