@@ -27,6 +27,8 @@ from ray.cluster_utils import Cluster  # noqa: E402
 from ahtbench.backends import LOCAL, BackendChoice  # noqa: E402
 from ahtbench.evaluate import EvalConfig, Progress, Reference, evaluate  # noqa: E402
 
+pytestmark = pytest.mark.ray
+
 REPO = Path(__file__).resolve().parents[1]
 EXAMPLES = REPO / "agents" / "examples"
 REGISTRY = "tests.fixtures.ray_partners"
