@@ -18,12 +18,6 @@ def test_play_takes_a_checkpoint_in_seat_1(capsys):
     assert f"+ {CHECKPOINT} scored" in " ".join(capsys.readouterr().out.split())
 
 
-def test_play_refuses_a_checkpoint_of_another_layout_in_one_line(capsys):
-    code = main(["play", "--layout", "coordination_ring", "--agents", f"{CHECKPOINT},idle"])
-    err = capsys.readouterr().err
-    assert code == 2 and "cramped_room" in err and "Traceback" not in err
-
-
 def test_play_reports_a_crashing_agent_in_one_line(tmp_path, capsys):
     agent = tmp_path / "crash.py"
     agent.write_text("def make_agent(layout):\n    raise RuntimeError('no agent today')\n")

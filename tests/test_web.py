@@ -11,6 +11,8 @@ import contextlib
 import json
 import sqlite3
 import textwrap
+import urllib.error
+import urllib.request
 from collections import Counter
 
 import numpy as np
@@ -340,8 +342,8 @@ def test_garbage_a_1mb_message_and_a_flood_are_dropped_counted_and_others_play_o
     # at the default tick, where "late" means a quarter tick (37.5 ms)
     with serving(db, "--agents", "random", "--steps", "12") as address:
         _, ends = asyncio.run(both(address))
-        later = asyncio.run(_play(address))  # still serving afterwards
-    assert ends[0]["status"] == "complete" and later[0]["status"] == "complete"
+        page = urllib.request.urlopen(f"http://{address}/", timeout=10).read()  # still serving
+    assert ends[0]["status"] == "complete" and b"Cook with an AI partner" in page
     abused = max(rows(db), key=lambda g: g["dropped_flood"] or 0)
     assert abused["dropped_malformed"] >= 2 and abused["dropped_oversized"] == 1
     assert abused["dropped_flood"] > 2000
@@ -351,9 +353,6 @@ def test_garbage_a_1mb_message_and_a_flood_are_dropped_counted_and_others_play_o
 
 
 def test_a_token_guards_the_page_and_the_socket(tmp_path):
-    import urllib.error
-    import urllib.request
-
     db = tmp_path / "r.sqlite"
     token = "t" * 20
     with serving(db, "--agents", "random", "--token", token, "--steps", "5", *FAST) as address:

@@ -174,13 +174,16 @@ function connect() {
       canvas.width = layout.width * CELL; canvas.height = layout.height * CELL;
       document.getElementById("game-no").textContent = String(m.game);
       document.getElementById("games").textContent = String(m.games);
-      document.getElementById("status").textContent = "";
+      document.getElementById("status").textContent = "Your partner is getting ready...";
       if (m.watch) {
         document.getElementById("names").textContent = "A: " + m.watch[0] + ", B: " + m.watch[1];
       }
       document.body.dataset.state = "playing";
       show("play");
-    } else if (m.type === "frame") { draw(m); }
+    } else if (m.type === "frame") {
+      if (m.t === 0) document.getElementById("status").textContent = "";
+      draw(m);
+    }
     else if (m.type === "end") {
       document.getElementById("final-score").textContent = String(m.score);
       document.getElementById("end-note").textContent = m.status === "complete" ? "" : m.reason;
