@@ -70,3 +70,16 @@ def test_ranking_table_shows_the_human_column_only_where_such_games_exist(boards
     cells = {row[1].text: row[column].text for row in with_people.rows}
     assert cells["alpha"].startswith("68.0 [") and cells["alpha"].endswith("(5)")
     assert cells["beta"] == "-"
+
+
+def test_games_with_people_in_another_file_join_the_entry_shown(tmp_path):
+    evaluated, played = tmp_path / "bundled.sqlite", tmp_path / "mine.sqlite"
+    with Store(evaluated) as s:
+        _add(s, "reference:chef", "ahtbench.scripted:ScriptedChef", 160, reference=True)
+        _add(s, "alpha", "/a/alpha.py", 120)
+    with Store(played) as s:
+        sid = _add(s, "alpha", "/a/alpha.py", 120, layouts=())  # the same agent, no evaluation
+        _with_people(s, sid)
+    board = lb.leaderboard(lb.load_results([evaluated, played]))
+    rows = {r.name: r for r in board.rows}
+    assert rows["alpha"].human[0] == len(HUMAN_RETURNS)

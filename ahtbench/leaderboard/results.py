@@ -61,7 +61,8 @@ class StoredSubmission:
         run_seeds: (layout, seed) of every finished run.
         finished: ISO time of its newest finished run.
         human: (G,) float64 returns of its complete 400-step games with people (`ahtbench
-            serve`, partner ``human:<study>``, all studies pooled); kept out of every score.
+            serve`, partner ``human:<study>``, all studies and files pooled); kept out of every
+            score.
     """
 
     uid: str
@@ -224,8 +225,15 @@ def load_results(paths: Sequence[str | Path], versions: tuple[str, str] | None =
     subs = pd.concat([f[1] for f in frames], ignore_index=True)
     eps = pd.concat([f[2] for f in frames], ignore_index=True)
     runs = pd.concat([f[3] for f in frames], ignore_index=True)
-    # Games with people are no partner task: they get their own column, never a score.
+    # Games with people are no partner task: they get their own column, never a score. They
+    # join the shown row of the same agent (name, fingerprint, versions) in whichever file they
+    # are, so games stored beside the bundled file show on the bundled entries.
+    key = ["name", "fingerprint", "ahtbench_version", "partner_set_version"]
+    agent_of = {uid: k for uid, *k in subs[["uid", *key]].itertuples(index=False)}
     human_eps = eps[eps["category"] == HUMAN_CATEGORY]
+    human: dict[tuple, list[float]] = {}
+    for uid, ret in human_eps[["uid", "return"]].itertuples(index=False):
+        human.setdefault(tuple(agent_of[uid]), []).append(float(ret))
     eps = eps[~eps["category"].isin(HUMAN_CATEGORIES)]
     runs = runs[~runs["category"].isin(HUMAN_CATEGORIES)]
     subs = subs[subs["uid"].isin(set(eps["uid"]))]
@@ -235,7 +243,6 @@ def load_results(paths: Sequence[str | Path], versions: tuple[str, str] | None =
             "(ahtbench evaluate agents/examples/random_agent.py --db PATH)"
         )
     total = len(subs)
-    key = ["name", "fingerprint", "ahtbench_version", "partner_set_version"]
     subs = subs.drop_duplicates(key, keep="first")
     subs = subs.sort_values(["created", "source", "id"])
     versions = _shown_versions(subs, current_versions() if versions is None else versions)
@@ -282,7 +289,7 @@ def load_results(paths: Sequence[str | Path], versions: tuple[str, str] | None =
                 categories=categories[row.uid],
                 run_seeds=frozenset(seeds[row.uid]),
                 finished=str(finished.get(row.uid, "")),
-                human=human_eps.loc[human_eps["uid"] == row.uid, "return"].to_numpy(np.float64),
+                human=np.array(human.get(tuple(agent_of[row.uid]), []), np.float64),
             )
         )
     return Results(tuple(submissions), *versions, sources, total - len(submissions))
