@@ -36,3 +36,12 @@ def test_under_one_percent_of_ticks_are_late(report):
 def test_server_memory_stays_flat_over_ten_games_each(report):
     # after the first round (20 games) and after all 200: within 8 MiB
     assert report.rss_end_mib - report.rss_first_mib < 8
+
+
+@pytest.mark.slow
+def test_full_length_games_under_load(tmp_path):
+    """The same at full length: 20 clients x 10 games x 400 steps (about 10 minutes)."""
+    result = run_load_test(tmp_path / "results.sqlite", clients=CLIENTS, games=GAMES, steps=400)
+    print("\n".join(result.lines()))
+    assert result.complete == CLIENTS * GAMES and result.late_share < 0.01
+    assert result.rss_end_mib - result.rss_first_mib < 8
