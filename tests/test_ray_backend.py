@@ -203,7 +203,7 @@ def test_the_relay_reporter_forwards_each_new_resume_file_once(tmp_path):
 def test_the_driver_keeps_relayed_resume_files_where_the_local_command_does(tmp_path):
     from ahtbench.backends.training import _relay_to_driver, _Run
 
-    run = _Run("k", "cramped_room", "", 1, tmp_path, tmp_path / "work" / "x.resume.pt")
+    run = _Run("k", "cramped_room", tmp_path, tmp_path / "work" / "x.resume.pt")
     rows = []
     drained = ({"k": b"state"}, [("t", 1, {"u": 1})])
     _relay_to_driver(drained, {"k": run}, lambda *row: rows.append(row))

@@ -66,8 +66,6 @@ class _Run:
 
     key: str  # names its resume file in the relay, unique in the command
     layout: str
-    label: str
-    total_steps: int
     target: Path  # the driver's checkpoint (for a group: its folder)
     resume_file: Path  # where the local command keeps this run's resume state
     seeds: tuple[int, ...] = ()  # a population group's seeds
@@ -227,7 +225,6 @@ def train_reference_on_ray(
     held_groups: list[_Run] = []
     for layout in layouts:
         config = reference._config(layout, budget, "sp_steps")
-        steps = budget.recipe(layout).sp_steps
         populations = [(reference.population_seeds(entries, training_seeds), False)]
         if held_out_dir is not None:
             populations.append((list(HELD_OUT_SP_SEEDS), True))
@@ -249,8 +246,6 @@ def train_reference_on_ray(
                 run = _Run(
                     key=f"{layout}: {what} seeds {reference._seed_span(group)}",
                     layout=layout,
-                    label="",
-                    total_steps=steps * len(group),
                     target=folder,
                     resume_file=reference.work_dir(folder)
                     / f"population-{reference._short_hash(group)}.resume.pt",
@@ -312,8 +307,6 @@ def train_reference_on_ray(
                     run = _Run(
                         key=f"{layout}: {label}",
                         layout=layout,
-                        label=label,
-                        total_steps=budget.recipe(layout).br_steps,
                         target=path,
                         resume_file=reference.work_dir(path.parent)
                         / path.with_suffix(".resume.pt").name,
