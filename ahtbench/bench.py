@@ -162,17 +162,13 @@ def bench_evaluate(
             isolation=isolation,
             **options,
         )
-        cpu0, start = _cpu_seconds(), time.perf_counter()
+        start = time.perf_counter()
         ev = evaluate(config, **kwargs)
         wall = time.perf_counter() - start
-        cpu = _cpu_seconds() - cpu0
         env_steps = 2 * len(ev.pairs) * config.episodes * engine.HORIZON
         split = vars(ev.split)
         figures[label] = {
             "wall_s": wall,
-            # this process and its finished children (workers, submission processes): what the
-            # evaluation costs when the machine is shared, and wall_s is worth little
-            "cpu_s": cpu,
             "env_steps": env_steps,
             "env_steps_per_s": env_steps / wall,
             "pairs": len(ev.pairs),
@@ -187,13 +183,3 @@ def bench_evaluate(
     figures["submission"] = str(path)
     figures["engine"] = engine.implementation()
     return figures
-
-
-def _cpu_seconds() -> float:
-    """User + system CPU seconds of this process and of its children that have ended."""
-    import resource
-
-    own, children = (
-        resource.getrusage(w) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
-    )
-    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime

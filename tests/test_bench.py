@@ -87,7 +87,7 @@ def test_bench_evaluate_reports_both_evaluations_and_the_time_split(tmp_path):
     assert stored["pairs"] == 6 and stored["env_steps"] == 6 * 2 * 2 * 400
     assert set(stored["split_s"]) == {"submission", "partners", "engine", "store"}
     assert all(v >= 0 for v in stored["split_s"].values()) and stored["split_s"]["engine"] > 0
-    assert figures["first"]["wall_s"] > 0 and stored["env_steps_per_s"] > 0 and stored["cpu_s"] > 0
+    assert figures["first"]["wall_s"] > 0 and stored["env_steps_per_s"] > 0
 
 
 def test_bench_evaluate_refuses_zero_episodes(capsys):

@@ -237,12 +237,10 @@ def run_evaluate(args: argparse.Namespace) -> int:
         title=f"bundled MLP, {stored['pairs']} pairs x 2 seats x {figures['episodes']} episodes, "
         f"{stored['workers']} worker(s), isolation {figures['isolation']}"
     )
-    for col in ("evaluation", "wall s", "env steps/s", "CPU s"):
+    for col in ("evaluation", "wall s", "env steps/s"):
         table.add_column(col, justify="right")
     for name, row in (("first (fresh results file)", first), ("references stored", stored)):
-        table.add_row(
-            name, f"{row['wall_s']:.2f}", f"{row['env_steps_per_s']:,.0f}", f"{row['cpu_s']:.1f}"
-        )
+        table.add_row(name, f"{row['wall_s']:.2f}", f"{row['env_steps_per_s']:,.0f}")
     console.print(table)
     split = Table(title="where the time went, references stored (seconds, all workers together)")
     for col in ("part", "seconds", "share"):
