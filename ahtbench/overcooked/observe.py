@@ -167,8 +167,14 @@ def observe(state: State, out: np.ndarray | None = None) -> np.ndarray:
         out = np.empty(shape, np.uint8)
     elif out.shape != shape or out.dtype != np.uint8:
         raise ValueError(f"out must be a uint8 array of shape {shape}; got {out.dtype} {out.shape}")
+    # mode="clip" (the codes are always in range) writes into `out` directly; the default
+    # mode="raise" goes through a temporary copy of it, which made this 4x slower.
     np.take(
-        _encoding_table(), cell_codes(state), axis=0, out=out.reshape(2, n, n_cells, N_CHANNELS)
+        _encoding_table(),
+        cell_codes(state),
+        axis=0,
+        out=out.reshape(2, n, n_cells, N_CHANNELS),
+        mode="clip",
     )
     return out
 
