@@ -70,8 +70,6 @@ class _Run:
     resume_file: Path  # where the local command keeps this run's resume state
     seeds: tuple[int, ...] = ()  # a population group's seeds
     held_out: bool = False
-    entry: str = ""  # a best response's entry key
-    training_seed: int = 0
 
 
 def _relay_reporter(relay, key: str, resume_file: Path, label: str, total: int) -> Callable:
@@ -310,8 +308,6 @@ def train_reference_on_ray(
                         target=path,
                         resume_file=reference.work_dir(path.parent)
                         / path.with_suffix(".resume.pt").name,
-                        entry=entry.key,
-                        training_seed=k,
                     )
                     known[run.key] = run
                     if run.resume_file.is_file():
