@@ -144,6 +144,9 @@ class NativeStep:
         self.config = _Config(*(int(config[name]) for name in _CONFIG_FIELDS))
         self.state = _State()
         self.plan = _Plan()
+        # made once: building these argument objects every call costs more than the C step
+        # of a small batch
+        self._args = tuple(map(ctypes.byref, (self.tables, self.config, self.state, self.plan)))
 
     def bind(self, chef_state: dict[str, np.ndarray]) -> None:
         """Point the C state at the chef's arrays (updated in place from then on) and make
@@ -161,14 +164,7 @@ class NativeStep:
     def plan_step(self, obs: np.ndarray) -> int:
         """Plan one step from (B, H, W, 26) uint8 C-contiguous observations; returns how many
         games need the random moves."""
-        needs = self.lib.chef_plan(
-            ctypes.byref(self.tables),
-            ctypes.byref(self.config),
-            ctypes.byref(self.state),
-            ctypes.byref(self.plan),
-            self.n_games,
-            _address(obs),
-        )
+        needs = self.lib.chef_plan(*self._args, self.n_games, native.pointer(obs))
         if needs < 0:
             raise MemoryError("chef.c could not allocate its scratch space")
         return needs
@@ -181,14 +177,11 @@ class NativeStep:
         actions = np.empty(self.n_games, np.int64)
         picked = np.empty(self.n_games, np.uint8)
         self.lib.chef_finish(
-            ctypes.byref(self.tables),
-            ctypes.byref(self.config),
-            ctypes.byref(self.state),
-            ctypes.byref(self.plan),
+            *self._args,
             self.n_games,
-            None if rand_move is None else _address(rand_move),
-            None if rand_u is None else _address(rand_u),
-            _address(actions),
-            _address(picked),
+            None if rand_move is None else native.pointer(rand_move),
+            None if rand_u is None else native.pointer(rand_u),
+            native.pointer(actions),
+            native.pointer(picked),
         )
         return actions, picked.view(bool)
