@@ -133,11 +133,13 @@ def bench_evaluate(
     registry: str | None = None,
     references=None,
     isolation: str = "auto",
+    bundled: Path | None = None,
 ) -> dict:
     """Evaluate the bundled MLP policy on all five layouts, twice, into the results file `db`.
 
     The first evaluation is a fresh user's: `db` should not exist yet, so the reference runs are
-    read from the bundled results file (or computed where it lacks them). The second, under
+    copied from the bundled results file (`bundled`, default leaderboard/results.sqlite), or
+    computed where it lacks them. The second, under
     another name so that none of its runs is stored yet, is the everyday case: a full
     evaluation with the references stored.
 
@@ -145,7 +147,7 @@ def bench_evaluate(
         Figures of both evaluations: wall seconds, env steps (one joint transition of one game)
         per second, and where the evaluator's time went (seconds summed over worker processes).
     """
-    from ahtbench.evaluate import EvalConfig, evaluate
+    from ahtbench.evaluate import EvalConfig, evaluate, shipped
     from ahtbench.evaluate.config import DEFAULT_EPISODES
 
     options = {"registry": registry} if registry else {}
@@ -163,7 +165,13 @@ def bench_evaluate(
             **options,
         )
         start = time.perf_counter()
-        ev = evaluate(config, **kwargs)
+        shipped_from = shipped.BUNDLED_RESULTS
+        if bundled is not None:
+            shipped.BUNDLED_RESULTS = Path(bundled)
+        try:
+            ev = evaluate(config, **kwargs)
+        finally:
+            shipped.BUNDLED_RESULTS = shipped_from
         wall = time.perf_counter() - start
         env_steps = 2 * len(ev.pairs) * config.episodes * engine.HORIZON
         split = vars(ev.split)

@@ -124,3 +124,25 @@ def test_scripted_chef_act_on_1024_games(benchmark, layout):
     if benchmark.stats:
         benchmark.extra_info["agent_steps_per_s"] = games / benchmark.stats.stats.median
     assert actions.shape == (games,) and ((0 <= actions) & (actions < 6)).all()
+
+
+def test_bench_evaluate_copies_the_references_from_the_bundled_file_it_is_given(
+    tmp_path, monkeypatch
+):
+    from ahtbench.bench import bench_evaluate
+    from ahtbench.evaluate import EvalConfig, Reference, evaluate
+
+    fake = "tests.fixtures.fake_partners"
+    refs = (Reference("reference:circling", f"{fake}:CirclingAgent"),)
+    bundled = tmp_path / "bundled.sqlite"
+    random_agent = "agents/examples/random_agent.py"
+    evaluate(EvalConfig(random_agent, episodes=1, db=str(bundled), registry=fake), references=refs)
+
+    def refuse(self, layout):
+        raise AssertionError(f"{self.name} was computed, not copied")
+
+    monkeypatch.setattr(Reference, "make", refuse)
+    figures = bench_evaluate(
+        tmp_path / "r.sqlite", 2, 1, registry=fake, references=refs, bundled=bundled
+    )
+    assert figures["first"]["pairs"] == 6

@@ -94,6 +94,13 @@ def register(subparsers) -> None:
         help="the submission's isolation level, as in evaluate (default: auto)",
     )
     ev.add_argument("--json", type=Path, metavar="PATH", help="write the figures as JSON")
+    ev.add_argument(
+        "--bundled",
+        type=Path,
+        metavar="PATH",
+        help="results file to copy the reference runs from, in place of the bundled "
+        "leaderboard/results.sqlite (e.g. one that `ahtbench evaluate ... --db PATH` wrote)",
+    )
     ev.set_defaults(run=run_evaluate)
 
 
@@ -220,6 +227,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
         args.workers is not None and args.workers < 1
     ):
         raise UserError("--episodes and --workers must be positive")
+    if args.bundled is not None and not args.bundled.is_file():
+        raise UserError(f"--bundled {args.bundled}: no such results file")
     console = Console()
     with tempfile.TemporaryDirectory(prefix="ahtbench-bench-") as tmp:
         with console.status("evaluating the bundled MLP policy on all five layouts, twice"):
@@ -228,6 +237,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
                 episodes=args.episodes,
                 workers=args.workers,
                 isolation=args.isolation,
+                bundled=args.bundled,
             )
     figures["machine"] = (
         f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
