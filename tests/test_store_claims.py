@@ -153,12 +153,16 @@ def _evaluation(db: Path, log: Path, name: str, delay: float = 0.0) -> subproces
     )
 
 
-def _slow_reference_runs(db: Path) -> int:
+def _runs_of(db: Path, name: str) -> int:
     with Store(db, readonly=True) as s:
         runs = s.runs()
         subs = s.submissions()
-    ids = set(subs[subs["name"] == "reference:slow"]["id"])
-    return int(runs["submission_id"].isin(ids).sum())
+    ids = set(subs[subs["name"] == name]["id"])
+    return int(runs[runs["status"] == "done"]["submission_id"].isin(ids).sum())
+
+
+def _slow_reference_runs(db: Path) -> int:
+    return _runs_of(db, "reference:slow")
 
 
 def test_concurrent_evaluations_make_the_reference_once(tmp_path):
@@ -178,7 +182,10 @@ def test_waiting_evaluation_takes_over_from_a_killed_claimant(tmp_path):
         assert claimant.poll() is None and time.monotonic() < deadline, claimant.stdout.read()
         time.sleep(0.05)
     waiter = _evaluation(db, log, "second")
-    time.sleep(3.0)  # long enough to be waiting (its own pairs take about a second)
+    while _runs_of(db, "second") < 4:  # its own pairs stored: it now waits for the reference
+        assert waiter.poll() is None and time.monotonic() < deadline, waiter.stdout.read()
+        time.sleep(0.05)
+    time.sleep(0.5)
     assert waiter.poll() is None, waiter.stdout.read()
     assert len(log.read_text().splitlines()) == 1  # the waiter did not compute it meanwhile
     claimant.kill()

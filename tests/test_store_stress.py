@@ -210,6 +210,7 @@ def test_no_output_holds_a_traceback(stress):
 def test_the_reader_ran_during_the_evaluations(stress):
     reader = stress["reader"]
     assert len(reader.codes) >= 2 and reader.snapshots >= 2
+    assert 0 in reader.codes.values()  # at least one leaderboard showed results mid-way
 
 
 def test_leaderboard_reads_end_with_exit_0_or_a_one_line_no_results_yet(stress):

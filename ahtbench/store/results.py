@@ -40,9 +40,6 @@ if TYPE_CHECKING:
     import pandas as pd
 
 
-SQLITE_HEADER = b"SQLite format 3\x00"
-
-
 def _guarded(method):
     """Report SQLite failures inside `method` as one-line StoreErrors naming the file."""
 
@@ -142,17 +139,11 @@ class Store:
     def _check_same_file(self) -> None:
         """Refuse to write into a file that was deleted or replaced since it was opened (SQLite
         would go on writing to the unlinked file, and the runs would be lost unseen)."""
+        # stat only: opening and closing the file here would drop SQLite's POSIX locks on it.
         try:
             same = self._file_identity() == self._identity
-            with open(self.path, "rb") as f:
-                header = f.read(len(SQLITE_HEADER))
         except FileNotFoundError:
             same = False
-        if same and header != SQLITE_HEADER:
-            raise StoreError(
-                f"results file {self.path} was overwritten while ahtbench was using it (it is no "
-                "longer an SQLite database); nothing more was written; restore it from a copy"
-            )
         if not same:
             raise StoreError(
                 f"results file {self.path} was deleted or replaced (or its directory removed) "
