@@ -102,7 +102,6 @@ class _Server:
             self.submission_ids = [
                 self.store.call(self.store.submission_id, a.record).result() for a in config.agents
             ]
-        self.games_running = 0
 
 
 class _Connection:
