@@ -386,3 +386,43 @@ def test_store_backup_command_writes_a_checked_copy(tmp_path):
     proc = _ahtbench("store", "backup", "--db", str(path), str(tmp_path / "copy.sqlite"))
     assert proc.returncode == 0 and "integrity ok" in proc.stdout, proc.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["copy.sqlite", "r.sqlite"]
+
+
+def test_file_overwritten_while_open_is_reported_not_written(tmp_path):
+    path = _filled(tmp_path / "r.sqlite")
+    with Store(path) as s:
+        with open(path, "r+b") as f:
+            f.write(bytes(100))  # what a hostile submission outside bwrap could do
+        with pytest.raises(StoreError, match="overwritten while ahtbench was using it"):
+            s.record_runs(s.submission_id(_record("new")), [(_key(), _result())])
+
+
+ZEROING_AGENT = """
+import numpy as np
+
+
+class Agent:
+    def __init__(self, layout):
+        self.steps = 0
+
+    def reset(self, n_games, seed):
+        pass
+
+    def act(self, obs):
+        self.steps += 1
+        if self.steps == 20:
+            with open({path!r}, "r+b") as f:
+                f.write(bytes(4096))
+            raise RuntimeError("wrote zeros over the results file")
+        return np.full(len(obs), 4)
+"""
+
+
+def test_submission_that_zeroes_the_store_outside_bwrap_gives_one_line(tmp_path):
+    path = _filled(tmp_path / "r.sqlite")
+    agent = tmp_path / "agents" / "zeroing.py"
+    agent.parent.mkdir()
+    agent.write_text(ZEROING_AGENT.format(path=str(path)))
+    args = ("evaluate", str(agent), *EVALUATE[2:], "--isolation", "process", "--db", str(path))
+    line = _one_line_error(_ahtbench(*args))
+    assert str(path) in line and "overwritten" in line

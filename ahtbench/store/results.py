@@ -40,6 +40,27 @@ if TYPE_CHECKING:
     import pandas as pd
 
 
+SQLITE_HEADER = b"SQLite format 3\x00"
+
+
+def _header(identity: tuple[int, int]) -> bytes | None:
+    """The first bytes of the open database file, read through a descriptor SQLite holds
+    (Linux; None elsewhere). Opening the file anew is not an option: closing that descriptor
+    would drop every POSIX lock this process holds on it, SQLite's included."""
+    try:
+        fds = os.listdir("/proc/self/fd")
+    except OSError:
+        return None
+    for name in fds:
+        try:
+            st = os.fstat(int(name))
+            if (st.st_dev, st.st_ino) == identity:
+                return os.pread(int(name), len(SQLITE_HEADER), 0)
+        except OSError:
+            continue
+    return None
+
+
 def _guarded(method):
     """Report SQLite failures inside `method` as one-line StoreErrors naming the file."""
 
@@ -149,6 +170,12 @@ class Store:
                 f"results file {self.path} was deleted or replaced (or its directory removed) "
                 "while ahtbench was using it; nothing more was written; rerun to store the "
                 "missing runs in the file now at that path, or pass another --db"
+            )
+        if _header(self._identity) not in (None, SQLITE_HEADER):
+            raise StoreError(
+                f"results file {self.path} was overwritten while ahtbench was using it (it is "
+                "no longer an SQLite database); nothing more was written; restore it from a "
+                "copy (ahtbench store backup makes one), then rerun"
             )
 
     @contextmanager
