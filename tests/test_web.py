@@ -201,6 +201,7 @@ def test_games_over_websockets_are_stored_and_replay(tmp_path):
     options = ("--agents", "reference:chef", "random", "--steps", "30", "--games", "2")
     with serving(db, *options, *FAST) as address:
         *ends, finished = asyncio.run(_play(address, games=3))
+    assert address.startswith("127.0.0.1:")  # loopback unless --host says otherwise
     assert [e["status"] for e in ends] == ["complete", "complete"]
     assert finished["type"] == "finished"  # the participant has played the whole study
     games = rows(db)
