@@ -43,21 +43,34 @@ if TYPE_CHECKING:
 SQLITE_HEADER = b"SQLite format 3\x00"
 
 
+_FD_CACHE: dict[tuple[int, int], int] = {}
+
+
 def _header(identity: tuple[int, int]) -> bytes | None:
     """The first bytes of the open database file, read through a descriptor SQLite holds
     (Linux; None elsewhere). Opening the file anew is not an option: closing that descriptor
     would drop every POSIX lock this process holds on it, SQLite's included."""
+
+    def read(fd: int) -> bytes | None:
+        try:
+            st = os.fstat(fd)
+            if (st.st_dev, st.st_ino) == identity:
+                return os.pread(fd, len(SQLITE_HEADER), 0)
+        except OSError:
+            pass
+        return None
+
+    fd = _FD_CACHE.get(identity)
+    if fd is not None and (header := read(fd)) is not None:
+        return header
     try:
-        fds = os.listdir("/proc/self/fd")
+        fds = [int(name) for name in os.listdir("/proc/self/fd")]
     except OSError:
         return None
-    for name in fds:
-        try:
-            st = os.fstat(int(name))
-            if (st.st_dev, st.st_ino) == identity:
-                return os.pread(int(name), len(SQLITE_HEADER), 0)
-        except OSError:
-            continue
+    for fd in fds:
+        if (header := read(fd)) is not None:
+            _FD_CACHE[identity] = fd
+            return header
     return None
 
 
