@@ -25,7 +25,9 @@ def register(subparsers) -> None:
         "(read-only, never migrated) and print its schema version and row counts. Exit 0 when "
         "healthy, 1 when the checks found problems (listed), 2 when it cannot be opened.",
     )
-    ck.add_argument("--db", default=DEFAULT_DB, metavar="PATH", help=f"(default: {DEFAULT_DB})")
+    ck.add_argument(
+        "--db", default=DEFAULT_DB, metavar="PATH", help=f"results file (default: {DEFAULT_DB})"
+    )
     ck.set_defaults(run=run_check)
     bk = sub.add_parser(
         "backup",
@@ -35,7 +37,12 @@ def register(subparsers) -> None:
         "checked before it appears under that name.",
     )
     bk.add_argument("out", metavar="OUT", help="the new file to write")
-    bk.add_argument("--db", default=DEFAULT_DB, metavar="PATH", help=f"(default: {DEFAULT_DB})")
+    bk.add_argument(
+        "--db",
+        default=DEFAULT_DB,
+        metavar="PATH",
+        help=f"results file to copy (default: {DEFAULT_DB})",
+    )
     bk.set_defaults(run=run_backup)
 
 
