@@ -60,8 +60,24 @@ def test_bench_train_takes_another_batch_shape_and_reports_it(tmp_path):
     assert figures["env_steps"] == 256
 
 
+def test_bench_train_takes_the_shaping_fraction_and_reports_it(tmp_path):
+    from ahtbench.cli import main
+
+    out = tmp_path / "train.json"
+    args = ["bench", "train", "--steps", "256", "--threads", "1", "--json", str(out)]
+    assert (
+        main([*args, "--games", "4", "--rollout-steps", "16", "--shaped-reward-fraction", "1"]) == 0
+    )
+    assert json.loads(out.read_text())["shaped_reward_fraction"] == 1.0
+
+
 @pytest.mark.parametrize(
-    "bad", [["--minibatches", "0"], ["--games", "1", "--rollout-steps", "1", "--minibatches", "3"]]
+    "bad",
+    [
+        ["--minibatches", "0"],
+        ["--games", "1", "--rollout-steps", "1", "--minibatches", "3"],
+        ["--shaped-reward-fraction", "0"],
+    ],
 )
 def test_bench_train_refuses_impossible_batch_shapes(bad, capsys):
     from ahtbench.cli import main

@@ -66,6 +66,13 @@ def register(subparsers) -> None:
         ("minibatches", "minibatches per pass over a rollout"),
     ):
         tr.add_argument(f"--{name}", type=int, help=f"{what} (default: the trainer's)")
+    tr.add_argument(
+        "--shaped-reward-fraction",
+        type=float,
+        metavar="F",
+        help="fraction of training over which the shaped-reward weight falls to 0 (default: the "
+        "trainer's 0.5; the full budget uses 1.0 on counter_circuit)",
+    )
     tr.add_argument("--json", type=Path, metavar="PATH", help="write the figures as JSON")
     tr.set_defaults(run=run_train)
 
@@ -171,12 +178,16 @@ def run_train(args: argparse.Namespace) -> int:
         )
     if shape["minibatches"] > 2 * shape["games"] * shape["rollout_steps"]:
         raise UserError("--minibatches is larger than the samples of one rollout")
+    fraction = args.shaped_reward_fraction
+    if fraction is not None and not 0 < fraction <= 1:
+        raise UserError(f"--shaped-reward-fraction must be in (0, 1], got {fraction:g}")
     torch.set_num_threads(args.threads)
     config = PPOConfig(
         layout=get_layout(args.layout).name,
         env_steps=args.steps,
         seed=args.seed,
         **shape,
+        **({} if fraction is None else {"shaped_reward_fraction": fraction}),
     )
     console = Console()
     with console.status(f"training self-play PPO for {config.updates} updates"):
@@ -194,6 +205,7 @@ def run_train(args: argparse.Namespace) -> int:
         "games": config.games,
         "rollout_steps": config.rollout_steps,
         "minibatches": config.minibatches,
+        "shaped_reward_fraction": config.shaped_reward_fraction,
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
         # which code ran: the C fast paths, or the numpy and torch code they replace
         "kernels": kernels.status(),
