@@ -1,6 +1,7 @@
 """Many writers on one results file: 8 `ahtbench evaluate` processes of different agents start
 together on a new file while `ahtbench leaderboard` reads it in a loop; two are killed with
-SIGKILL at random (seeded) moments and rerun. Everything must end well: exit 0, a healthy file,
+SIGKILL at random (seeded) moments, one of them the process that claimed the reference pairs,
+and rerun. Everything must end well: exit 0, a healthy file,
 the same numbers as one evaluation after another, each reference run stored once, and no
 traceback anywhere."""
 
@@ -23,7 +24,7 @@ from ahtbench.store import Store
 
 REPO = Path(__file__).resolve().parents[1]
 N_AGENTS = 8
-N_KILLED = 2
+N_KILLED = 2  # the reference claimant and one other
 KILL_SEED = 19
 # Tiny evaluations (one layout, two cheap partners of the test registry, 2 episodes per seat)
 # with the real references (chef and floor, 100 episodes per seat) shared by all of them.
@@ -113,6 +114,27 @@ class _Reader(threading.Thread):
                 self.torn.append(f"run {row.id} without its {row.episodes} episodes")
 
 
+def _query(db: Path, sql: str, *params):
+    """One row from the file, read without ahtbench (None before the file or table exists)."""
+    try:
+        con = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5)
+        try:
+            return con.execute(sql, params).fetchone()
+        finally:
+            con.close()
+    except sqlite3.OperationalError:
+        return None
+
+
+def _claimant_pid(db: Path) -> int | None:
+    row = _query(db, "SELECT pid FROM claims LIMIT 1")
+    return row[0] if row else None
+
+
+def _has_submission(db: Path, name: str) -> bool:
+    return _query(db, "SELECT 1 FROM submissions WHERE name = ?", name) is not None
+
+
 def _sequential(agents: list[Path], db: Path) -> None:
     """The same evaluations, one after another, in this process, with the CLI's options."""
     parser = cli.build_parser()
@@ -135,8 +157,13 @@ def stress(tmp_path_factory):
     logs.mkdir()
     db = base / "shared.sqlite"
     rng = np.random.default_rng(KILL_SEED)
-    killed = sorted(rng.choice(N_AGENTS, N_KILLED, replace=False).tolist())
-    kill_at = dict(zip(killed, rng.uniform(0.5, 4.0, N_KILLED).tolist(), strict=True))
+    delays = rng.uniform(0.0, 0.5, N_KILLED).tolist()
+    order = rng.permutation(N_AGENTS).tolist()
+    # Victims: the evaluation that claims the reference pairs (so that its claims must expire),
+    # killed a random 0-0.5 s after its claims appear, and a random other one, killed a random
+    # 0-0.5 s after its submission row appears: both in the middle of their work on the file.
+    kill_at: dict[int, float] = {}
+    victims: list[int] = []
 
     reader = _Reader(db, logs)
     reader.start()
@@ -145,16 +172,22 @@ def stress(tmp_path_factory):
     codes: dict[int, int] = {}
     kill_codes: dict[int, int] = {}
     reruns: dict[int, subprocess.Popen] = {}
+    pids = {proc.pid: i for i, proc in procs.items()}
     while len(codes) < N_AGENTS:
         assert time.monotonic() - t0 < TIMEOUT_S, "the evaluations took too long"
+        if not victims and (claimant := pids.get(_claimant_pid(db))) is not None:
+            victims = [claimant, next(i for i in order if i != claimant)]
+            kill_at[claimant] = time.monotonic() + delays[0]
+        if victims and victims[1] not in kill_at and _has_submission(db, f"agent{victims[1]}"):
+            kill_at[victims[1]] = time.monotonic() + delays[1]
         for i, proc in procs.items():
             if i in codes or i in reruns:
                 continue
-            if i in kill_at and time.monotonic() - t0 >= kill_at[i] and proc.poll() is None:
+            if i in kill_at and time.monotonic() >= kill_at[i] and proc.poll() is None:
                 proc.send_signal(signal.SIGKILL)
             if proc.poll() is None:
                 continue
-            if i in kill_at:  # killed (or finished before its moment): rerun at once
+            if i in victims:  # killed (or finished before its moment): rerun at once
                 kill_codes[i] = proc.returncode
                 reruns[i] = _start(_evaluate_args(agents[i], db), logs / f"rerun{i}.log")
             else:
@@ -183,6 +216,7 @@ def stress(tmp_path_factory):
     return {
         "codes": codes,
         "kill_codes": kill_codes,
+        "victims": victims,
         "concurrent_s": concurrent_s,
         "reader": reader,
         "logs": {p.name: p.read_text() for p in sorted(logs.iterdir())},
@@ -199,8 +233,9 @@ def test_every_evaluation_finishes_with_exit_0(stress):
     assert stress["codes"] == dict.fromkeys(range(N_AGENTS), 0), stress["logs"]
 
 
-def test_the_killed_evaluations_were_killed_mid_run(stress):
-    assert set(stress["kill_codes"].values()) == {-signal.SIGKILL}
+def test_the_reference_claimant_and_one_other_were_killed_mid_run(stress):
+    assert len(stress["victims"]) == N_KILLED
+    assert stress["kill_codes"] == dict.fromkeys(stress["victims"], -signal.SIGKILL)
 
 
 def test_no_output_holds_a_traceback(stress):
