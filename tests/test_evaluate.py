@@ -261,21 +261,11 @@ def test_two_workers_give_the_same_episodes_as_one(basic, partners):
     assert _episodes(two.db).equals(_episodes(basic["config"].db))
 
 
-def test_with_two_workers_this_process_plays_layouts_too_with_the_same_outcomes(partners):
-    from ahtbench.evaluate import Pair, Task, play_tasks
-    from ahtbench.evaluate.workers import _Players
+def _reference_tasks_on_both_fake_layouts(partners):
+    from ahtbench.evaluate import Pair, Task
     from ahtbench.sandbox import Limits
 
-    class Counting(_Players):
-        def __init__(self):
-            super().__init__()
-            self.played = []
-
-        def play(self, task):
-            self.played.append(task.layout)
-            return super().play(task)
-
-    tasks = [
+    return [
         Task(
             tuple(
                 Pair(s.id, s.category, layout, 2, game_seed(0, layout))
@@ -287,14 +277,37 @@ def test_with_two_workers_this_process_plays_layouts_too_with_the_same_outcomes(
         )
         for layout in ("cramped_room", "coordination_ring")
     ]
-    here = Counting()
-    two = dict(play_tasks(tasks, 2, here))
-    one = dict(play_tasks(tasks, 1))
-    assert here.played and all(
+
+
+def test_worker_processes_give_the_outcomes_of_this_process(partners):
+    from ahtbench.evaluate import play_tasks
+
+    tasks = _reference_tasks_on_both_fake_layouts(partners)
+    pool = dict(play_tasks(tasks, 2))  # no players given: every task goes to the pool
+    here = dict(play_tasks(tasks, 1))
+    assert all(
         np.array_equal(a.returns, b.returns)
         for t in tasks
-        for a, b in zip(two[t].pairs, one[t].pairs, strict=True)
+        for a, b in zip(pool[t].pairs, here[t].pairs, strict=True)
     )
+
+
+def test_with_two_workers_this_process_plays_layouts_too(partners):
+    from ahtbench.evaluate import play_tasks
+    from ahtbench.evaluate.workers import _Players
+
+    class Counting(_Players):
+        def __init__(self):
+            super().__init__()
+            self.played = []
+
+        def play(self, task):
+            self.played.append(task.layout)
+            return super().play(task)
+
+    tasks = _reference_tasks_on_both_fake_layouts(partners)
+    here = Counting()
+    assert len(dict(play_tasks(tasks, 2, here))) == 2 and here.played
 
 
 def test_another_seed_records_other_run_seeds(basic, partners):

@@ -122,6 +122,10 @@ def _worker_play(task: Task, files: FileBundle | None = None) -> LayoutOutcome:
     return _WORKER_PLAYERS.play(task)
 
 
+def _worker_started() -> None:
+    """Returns as soon as a worker process is up (its initializer has run)."""
+
+
 def submission_files(submission: Submission, inputs: Iterable[str] = ()) -> list[str]:
     """The files a worker needs to play `submission`: the file itself (with a checkpoint's
     manifest) and the files it opened while loading (`Sandbox.inputs`)."""
@@ -177,19 +181,26 @@ def play_tasks(
         queue = list(reversed(tasks))
         running = {}
         playing_here = None
+        # The pool gets tasks once a worker has started: until then this process plays them,
+        # so that a small evaluation never waits for a worker's start-up.
+        started = pool.submit(_worker_started) if here else None
         failed = False
         while queue or running:
             if here and playing_here is None and queue and not failed:
                 task = queue.pop()
                 playing_here = this_process.submit(players.play, task)
                 running[playing_here] = task
-            while queue and not failed and len(running) < 2 * pool.slots + here:
+            pool_ready = started is None or started.done()
+            while pool_ready and queue and not failed and len(running) < 2 * pool.slots + here:
                 task = queue.pop()
                 running[pool.submit(_worker_play, task, shipped)] = task
             if not running:
                 break
-            done, _ = wait(running, return_when=FIRST_COMPLETED)
-            for future in sorted(done, key=lambda f: tasks.index(running[f])):
+            waiting = [*running, *([started] if not pool_ready else [])]
+            done, _ = wait(waiting, return_when=FIRST_COMPLETED)
+            for future in sorted(
+                (f for f in done if f in running), key=lambda f: tasks.index(running[f])
+            ):
                 task = running.pop(future)
                 if future is playing_here:
                     playing_here = None
