@@ -318,6 +318,7 @@ def test_evaluate_on_a_locked_file_prints_one_line_exits_2_and_leaves_it(tmp_pat
     finally:
         holder.communicate("", timeout=30)
     assert str(path) in line and "locked" in line
+    assert f"write lock held by pid {holder.pid} (" in line or not Path("/proc/locks").exists()
     assert _digest(path) == before
 
 

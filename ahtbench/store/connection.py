@@ -92,6 +92,42 @@ def store_error(err: BaseException, path: Path, holders: str = "") -> StoreError
     return StoreError(f"results file {path} cannot be used ({text}); pass another --db")
 
 
+def lock_holders(path: Path) -> list[str]:
+    """'pid N (command line)' of the other processes holding SQLite's write lock on `path`
+    (Linux, from /proc/locks; [] where that cannot be read). In WAL mode the writer locks a byte
+    of the -shm file; in rollback-journal mode it locks bytes of the file itself."""
+    inodes = set()
+    for candidate in (path, Path(f"{path}-shm")):
+        try:
+            st = os.stat(candidate)
+        except OSError:
+            continue
+        inodes.add(f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}")
+    try:
+        lines = Path("/proc/locks").read_text().splitlines()
+    except OSError:
+        return []
+    pids = []
+    for line in lines:
+        fields = line.split()
+        if "->" in fields:  # a lock request waiting for another one, not a held lock
+            continue
+        if len(fields) >= 6 and fields[3] == "WRITE" and fields[5] in inodes:
+            pid = int(fields[4])
+            if pid != os.getpid() and pid not in pids:
+                pids.append(pid)
+    return [f"pid {pid} ({_command(pid)})" for pid in pids]
+
+
+def _command(pid: int) -> str:
+    try:
+        words = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+    except OSError:
+        return "gone"
+    text = " ".join(" ".join(w.decode(errors="replace").split()) for w in words if w)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
 def retry_busy(action: Callable[[], T], deadline: float) -> T:
     """Run `action`, retrying with jittered exponential backoff while SQLite says busy.
 

@@ -23,6 +23,7 @@ from ahtbench.store.connection import (
     connect,
     create_new,
     is_busy,
+    lock_holders,
     retry_busy,
     store_error,
     translated,
@@ -105,7 +106,7 @@ class Store:
         self.readonly = readonly
         self.me = Claimant.current()
         self.db: sqlite3.Connection | None = None
-        with translated(self.path):
+        with translated(self.path, self.holders):
             if not self.path.exists():
                 if readonly:
                     raise StoreError(f"results file {self.path} does not exist; pass another --db")
@@ -221,12 +222,18 @@ class Store:
                     self.db.execute("COMMIT")
 
     def holders(self) -> str:
-        """What other ahtbench processes are known to be doing with this file ("" if none)."""
+        """What is known of other processes using this file: who holds its write lock, and
+        what ahtbench processes with claims on it do ("" if nothing is known)."""
+        parts = []
+        if locks := lock_holders(self.path):
+            parts.append("write lock held by " + ", ".join(locks))
         try:
-            live = claims.live_claims(self.db, self.me)
+            live = claims.live_claims(self.db, self.me) if self.db is not None else []
         except sqlite3.Error:
-            return ""
-        return "ahtbench processes on it: " + "; ".join(live) if live else ""
+            live = []
+        if live:
+            parts.append("ahtbench processes on it: " + "; ".join(live))
+        return "; ".join(parts)
 
     # -- submissions and runs ------------------------------------------------------------------
 
