@@ -145,12 +145,13 @@ OBS_HASH_AGENT_FILE = (
 
 # Stochastic partners of every kind that draw their own random numbers (each on its own games).
 BATCH_PARTNERS = (
-    "chef/cramped_room-v1",
+    "chef-delayed-3/cramped_room-v1",
     "chef-noisy-0.3/cramped_room-v1",
     "chef-slowed-0.5/cramped_room-v1",
     "chef-put-onion-everywhere/cramped_room-v1",
     "random/cramped_room-v1",
     "sp-s1000/cramped_room-v1",
+    "human-proxy/cramped_room-v1",
 )
 
 
