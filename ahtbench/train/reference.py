@@ -241,6 +241,7 @@ def train_self_play(
     out_dir: Path,
     held_out: bool = False,
     progress: Callable[[dict], None] | None = None,
+    save_every_s: float = 60.0,
 ) -> dict:
     """Train the missing self-play agents of `seeds` (in batched groups); returns their specs
     (dicts for the self-play index) by partner id. Existing checkpoints are kept, and agents
@@ -249,6 +250,7 @@ def train_self_play(
     Args:
         progress: called after every update with a learning-curve row whose env_steps counts
             the steps of all agents trained so far in this call.
+        save_every_s: seconds between saves of a run's resume state (`ppo.train`).
     """
     if not held_out and set(seeds) & set(HELD_OUT_SP_SEEDS):
         raise UserError(
@@ -279,6 +281,7 @@ def train_self_play(
             on_update=report,
             # Named by the agents it trains, so a resume never mixes two populations.
             resume_file=work_dir(out_dir) / f"population-{_short_hash(group)}.resume.pt",
+            save_every_s=save_every_s,
         )
         seconds = time.perf_counter() - start
         done += result.env_steps * len(group)
@@ -331,9 +334,11 @@ def train_best_response(
     registry,
     progress: Callable[[dict], None] | None = None,
     training_seed: int = 0,
+    save_every_s: float = 60.0,
 ) -> nets.Manifest:
     """Train one best-response entry against its partners, loaded by id through the training
-    loader (which refuses held-out partners). Its PPO seed is 1 + `training_seed`."""
+    loader (which refuses held-out partners). Its PPO seed is 1 + `training_seed`; its resume
+    state is saved every `save_every_s` seconds."""
     ids = [sp_partner_id(s, layout) for s in entry.partner_seeds]
     pool = PartnerPool(
         [registry.load_for_training(i).model for i in ids], layout, entry.speeds, ids
@@ -345,6 +350,7 @@ def train_best_response(
         partners=pool,
         on_update=progress,
         resume_file=work_dir(path.parent) / path.with_suffix(".resume.pt").name,
+        save_every_s=save_every_s,
     )
     return _save(
         path,
