@@ -192,12 +192,13 @@ def test_the_relay_reporter_forwards_each_new_resume_file_once(tmp_path):
     relay = _FakeRelay()
     resume = tmp_path / "run.resume.pt"
     on_update = _relay_reporter(relay, "k", resume, "task", 100)
-    on_update({"update": 0})  # no resume file yet: progress only
+    on_update({"update": 3})  # no resume file yet: progress only
     resume.write_bytes(b"state 1")
-    on_update({"update": 1})
-    on_update({"update": 2})  # the same file: not sent again
+    on_update({"update": 4})
+    on_update({"update": 5})  # the same file: not sent again
     assert [e for e in relay.log if e[0] == "save"] == [("save", "k", b"state 1")]
-    assert relay.log[0] == ("report", "task", 100, {"update": 0})
+    # the attempt began after update 2 (it was resumed): every row it forwards says so
+    assert relay.log[0] == ("report", "task", 100, {"update": 3, "attempt_start": 2})
 
 
 def test_the_driver_keeps_relayed_resume_files_where_the_local_command_does(tmp_path):
@@ -221,3 +222,13 @@ def test_an_address_where_no_cluster_listens_fails_in_one_line_at_once():
         port = s.getsockname()[1]
     with pytest.raises(UserError, match=f"no Ray cluster answers at 127.0.0.1:{port}"):
         open_backend(BackendChoice("ray", f"127.0.0.1:{port}"), 1)
+
+
+def test_a_bad_resume_interval_is_one_clear_error(monkeypatch):
+    from ahtbench.backends.training import RESUME_EVERY_ENV, resume_every_s
+
+    monkeypatch.setenv(RESUME_EVERY_ENV, "soon")
+    with pytest.raises(UserError, match="AHTBENCH_RESUME_EVERY_S must be a number"):
+        resume_every_s()
+    monkeypatch.setenv(RESUME_EVERY_ENV, "0.5")
+    assert resume_every_s() == 0.5

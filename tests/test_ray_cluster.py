@@ -215,6 +215,88 @@ def test_train_reference_on_ray_writes_the_local_checkpoint_bytes_and_resumes(
     assert resumed and resumed[0] == 3, "the group went on from its resume file (update 3 of 4)"
 
 
+def test_a_training_task_lost_with_its_node_resumes_on_the_other_node(
+    loopback, tmp_path, monkeypatch
+):
+    """Two best responses train at once, one per node; the worker node dies once both have
+    sent a resume file. Its best response is retried on the head node from that file, and
+    every checkpoint has the local run's bytes. (The cluster gets a fresh second node.)"""
+    import torch
+
+    from ahtbench.hashing import sha256_file
+    from ahtbench.train import reference
+    from ahtbench.train.entries import Budget
+    from ahtbench.train.reference import train_reference
+
+    # best responses of 150 updates (seconds), so that they are still running when it dies
+    budget = Budget(
+        "ray-test", sp_steps=4 * 32 * 16, br_steps=150 * 32 * 16, games=32, rollout_steps=16
+    )
+    monkeypatch.setenv("AHTBENCH_RESUME_EVERY_S", "0")  # a resume file after every update
+    rows: list[tuple] = []
+
+    def train(out: Path, backend: BackendChoice) -> dict[str, str]:
+        train_reference(
+            ["cramped_room"],
+            ["br-hspeed", "br-hgamma"],  # on a population of 4: seeds 0, 100, 101, 102
+            budget,
+            out,
+            progress=lambda task, total, row: rows.append((task, row.get("attempt_start"))),
+            workers=1 if backend.is_local else 2,
+            threads=1,
+            training_seeds=[0],
+            backend=backend,
+        )
+        return {str(p.relative_to(out)): sha256_file(p) for p in sorted(out.rglob("*.pt"))}
+
+    out = tmp_path / "ray"
+    names = [f"{key}.resume.pt" for key in ("br-hspeed", "br-hgamma")]
+    driver_dir = reference.work_dir(out / "cramped_room")  # where the driver keeps them
+    killed = threading.Event()
+
+    def both_running_with_a_resume_file_at_the_driver() -> bool:
+        # A task's own resume file (in its scratch work dir) lives while the task runs; the
+        # driver's copy exists once the relay has one, so a retry can go on from it.
+        tasks_dirs = [d for d in driver_dir.parent.iterdir() if d != driver_dir]
+        return all(
+            (driver_dir / n).is_file() and any((d / n).is_file() for d in tasks_dirs) for n in names
+        )
+
+    def kill_worker_node_once_both_have_saved() -> None:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline:
+            if driver_dir.is_dir() and both_running_with_a_resume_file_at_the_driver():
+                loopback.cluster.remove_node(loopback.worker, allow_graceful=False)
+                killed.set()
+                return
+            time.sleep(0.02)
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with monkeypatch.context() as local_env:
+            local_env.setenv("AHTBENCH_CACHE", str(tmp_path / "local-cache"))
+            local = train(tmp_path / "local", LOCAL)
+        rows.clear()
+        killer = threading.Thread(target=kill_worker_node_once_both_have_saved, daemon=True)
+        killer.start()
+        on_ray = train(out, loopback.ray)
+        killer.join(5)
+    finally:
+        torch.set_num_threads(threads)
+        if killed.is_set():
+            loopback.worker = loopback.cluster.add_node(num_cpus=1)
+            loopback.cluster.wait_for_nodes()
+    assert killed.is_set(), "both best responses were running when the node died"
+    assert on_ray == local
+    starts = {}
+    for task, start in rows:
+        starts.setdefault(task, set()).add(start)
+    resumed = [t for t, s in starts.items() if len(s) > 1]
+    assert len(resumed) == 1, f"one best response ran twice: {starts}"
+    assert max(starts[resumed[0]]) > 0, "its second attempt went on from its resume file"
+
+
 DRIVER = """
 import sys
 from ahtbench.evaluate import EvalConfig, Reference, evaluate

@@ -17,6 +17,7 @@ the driver kept. Progress rows travel through the same relay.
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
 import time
@@ -27,9 +28,26 @@ from pathlib import Path
 
 from ahtbench.backends import BackendChoice, open_backend
 from ahtbench.backends.ray_cluster import import_ray
+from ahtbench.errors import UserError
 
 CHECKPOINT_SUFFIXES = (".json", ".csv", ".pt")  # the weights last: a checkpoint counts once .pt is
 PROGRESS_EVERY_S = 0.5
+RELAY_POLL_S = 0.25  # how often the driver collects resume files and progress
+# How often a task saves (and so sends) its resume state: PPO's 60 s unless set, e.g. lower on
+# a cluster whose nodes come and go.
+RESUME_EVERY_ENV = "AHTBENCH_RESUME_EVERY_S"
+
+
+def resume_every_s() -> float:
+    """Seconds between a training task's resume saves ($AHTBENCH_RESUME_EVERY_S, default 60)."""
+    text = os.environ.get(RESUME_EVERY_ENV, "60")
+    try:
+        seconds = float(text)
+    except ValueError:
+        seconds = -1.0
+    if not seconds >= 0:
+        raise UserError(f"{RESUME_EVERY_ENV} must be a number of seconds >= 0, got {text!r}")
+    return seconds
 
 
 class TrainingRelay:
@@ -73,10 +91,15 @@ class _Run:
 
 
 def _relay_reporter(relay, key: str, resume_file: Path, label: str, total: int) -> Callable:
-    """An on_update callback that forwards new resume files and (throttled) progress rows."""
-    seen = {"mtime": None, "sent": 0.0}
+    """An on_update callback that forwards new resume files and (throttled) progress rows.
+
+    Every row it forwards carries `attempt_start`: the updates this attempt found done (0 for a
+    fresh run, more for one resumed from a resume file)."""
+    seen = {"mtime": None, "sent": 0.0, "start": None}
 
     def on_update(row: dict) -> None:
+        if seen["start"] is None:
+            seen["start"] = int(row["update"]) - 1
         try:
             mtime = resume_file.stat().st_mtime_ns
         except FileNotFoundError:
@@ -87,7 +110,7 @@ def _relay_reporter(relay, key: str, resume_file: Path, label: str, total: int) 
         now = time.monotonic()
         if now - seen["sent"] >= PROGRESS_EVERY_S:
             seen["sent"] = now
-            relay.report.remote(label, total, row)
+            relay.report.remote(label, total, {**row, "attempt_start": seen["start"]})
 
     return on_update
 
@@ -109,7 +132,14 @@ def _files_of(folder: Path, stems: Sequence[str]) -> dict[str, bytes]:
 
 
 def train_group_task(
-    layout: str, seeds: tuple[int, ...], budget, held_out: bool, threads: int, relay, key: str
+    layout: str,
+    seeds: tuple[int, ...],
+    budget,
+    held_out: bool,
+    threads: int,
+    save_every_s: float,
+    relay,
+    key: str,
 ) -> dict[str, bytes]:
     """A Ray task: train one self-play population group; returns its checkpoint files."""
     import torch
@@ -131,6 +161,7 @@ def train_group_task(
             out,
             held_out=held_out,
             progress=_relay_reporter(relay, key, resume_file, key, total),
+            save_every_s=save_every_s,
         )
         return _files_of(out, [f"sp-s{s}" for s in seeds])
     finally:
@@ -144,6 +175,7 @@ def train_best_response_task(
     budget,
     training_seed: int,
     threads: int,
+    save_every_s: float,
     population: dict[str, bytes],
     relay,
     key: str,
@@ -183,6 +215,7 @@ def train_best_response_task(
             registry,
             _relay_reporter(relay, key, resume_file, label, total),
             training_seed=training_seed,
+            save_every_s=save_every_s,
         )
         return _files_of(scratch, [path.stem])
     finally:
@@ -218,6 +251,7 @@ def train_reference_on_ray(
     from ahtbench.train.entries import ENTRIES, HELD_OUT_SP_SEEDS
 
     ray = import_ray()
+    save_every_s = resume_every_s()
     entries = [ENTRIES[k] for k in entry_keys]
     groups: dict[str, list[_Run]] = {layout: [] for layout in layouts}
     held_groups: list[_Run] = []
@@ -277,6 +311,7 @@ def train_reference_on_ray(
                 budget,
                 run.held_out,
                 threads,
+                save_every_s,
                 relay,
                 run.key,
                 cpus=threads,
@@ -319,6 +354,7 @@ def train_reference_on_ray(
                         budget,
                         k,
                         threads,
+                        save_every_s,
                         population,
                         relay,
                         run.key,
@@ -334,7 +370,7 @@ def train_reference_on_ray(
             if not waiting[layout]:
                 submit_best_responses(layout)
         while pending:
-            done, _ = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED)
+            done, _ = wait(pending, timeout=RELAY_POLL_S, return_when=FIRST_COMPLETED)
             _relay_to_driver(ray.get(relay.drain.remote()), known, progress)
             for future in done:
                 run = pending.pop(future)
