@@ -232,3 +232,25 @@ def test_a_bad_resume_interval_is_one_clear_error(monkeypatch):
         resume_every_s()
     monkeypatch.setenv(RESUME_EVERY_ENV, "0.5")
     assert resume_every_s() == 0.5
+
+
+def test_ray_without_an_address_uses_ray_address(monkeypatch):
+    import socket
+
+    pytest.importorskip("ray", reason="Ray is not installed here: pip install -e '.[ray]'")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    monkeypatch.setenv("RAY_ADDRESS", f"127.0.0.1:{port}")
+    with pytest.raises(UserError, match=f"no Ray cluster answers at 127.0.0.1:{port}"):
+        open_backend(BackendChoice("ray"), 1)
+
+
+@pytest.mark.ray
+def test_ray_without_an_address_or_ray_address_starts_an_instance_of_workers_cpus(monkeypatch):
+    ray = pytest.importorskip("ray", reason="Ray is not installed here: pip install -e '.[ray]'")
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    with open_backend(BackendChoice("ray"), 2) as backend:
+        assert backend.slots == 2 and backend.address == "local"
+        assert backend.submit(_square, 7, cpus=1).result() == 49
+    assert not ray.is_initialized()
