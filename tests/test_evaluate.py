@@ -177,6 +177,21 @@ def test_layout_batch_gives_every_pair_the_games_of_play_pair():
     assert sum(o.returns.sum() for o in batch.pairs) > 0  # the games are not all empty
 
 
+def test_layout_batch_gives_each_partner_its_own_observation_buffer():
+    from ahtbench.agent import RandomAgent
+
+    class Keeper(RandomAgent):  # moving at random, so the two partners' games differ
+        def act(self, obs):
+            self.kept = obs  # a reference, as a partner may keep one
+            self.seen = obs.copy()
+            return super().act(obs)
+
+    partners = [Keeper(), Keeper()]
+    seed = game_seed(0, "cramped_room")
+    play_layout(IdleAgent(), partners, "cramped_room", 2, seed, [1, 2])
+    assert all(np.array_equal(p.kept, p.seen) for p in partners)
+
+
 def test_layout_batch_gives_every_game_one_slot():
     slots = game_slots(7, n_partners=5, n_games=3)
     assert sorted(slots.reshape(-1).tolist()) == list(range(30))

@@ -124,8 +124,10 @@ def play_layout(
     obs = observe(state)
     split.engine += time.perf_counter() - t2
     mine = np.empty_like(obs[0])
-    # A partner's batch: its seat-1 games (the agent in seat 0), then its seat-0 games.
-    theirs = np.empty((2 * n, *obs.shape[2:]), obs.dtype)
+    # A partner's batch: its seat-1 games (the agent in seat 0), then its seat-0 games. Each
+    # partner has its own buffer, as when played alone (one that keeps a reference to its
+    # observations never sees another partner's).
+    theirs_all = np.empty((k, 2 * n, *obs.shape[2:]), obs.dtype)
     flat_slots = slots.reshape(k, 2 * n)
     joint = np.empty((b, 2), np.int64)
     returns, shaped = np.zeros(b), np.zeros((b, 2))
@@ -138,6 +140,7 @@ def play_layout(
             mine[:half], mine[half:] = obs[0, :half], obs[1, half:]
         t1 = time.perf_counter()
         for j, partner in enumerate(partners):
+            theirs = theirs_all[j]
             np.take(obs[1], slots[j, 0], axis=0, out=theirs[:n], mode="clip")
             np.take(obs[0], slots[j, 1], axis=0, out=theirs[n:], mode="clip")
             p = validate_actions(partner.act(theirs), 2 * n, "partner")
