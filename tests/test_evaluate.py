@@ -366,6 +366,18 @@ def test_results_of_the_pair_by_pair_version_are_not_resumed(basic, partners, mo
     assert _run(old, partners).skipped == 0
 
 
+def test_a_reference_pair_does_not_depend_on_which_partners_lacked_a_reference(tmp_path, partners):
+    # A random reference draws from one stream over what it plays: it plays each partner alone.
+    refs = (Reference("reference:random", "ahtbench.agent:RandomAgent"),)
+    together, alone = (_config(tmp_path, name=f"{n}.sqlite", workers=1) for n in ("all", "one"))
+    evaluate(replace(together, partners="*"), partners, references=refs)
+    evaluate(replace(alone, partners="random*"), partners, references=refs)
+    mine = _episodes(together.db, "reference:random")
+    mine = mine[mine["partner_id"] == "random/cramped_room-v1"].reset_index(drop=True)
+    assert len(mine) == 2 * DEFAULT_EPISODES
+    assert mine.equals(_episodes(alone.db, "reference:random"))
+
+
 def test_partner_glob_matching_nothing_is_a_user_error(tmp_path, partners):
     with pytest.raises(UserError, match="no held-out partner on cramped_room matches 'zzz\\*'"):
         _run(_config(tmp_path, partners="zzz*"), partners)

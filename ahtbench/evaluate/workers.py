@@ -9,7 +9,7 @@ from pathlib import Path
 
 from ahtbench.backends import LOCAL, BackendChoice, open_backend
 from ahtbench.backends.files import FileBundle
-from ahtbench.evaluate.layout_batch import LayoutOutcome, play_layout
+from ahtbench.evaluate.layout_batch import LayoutOutcome, TimeSplit, play_layout
 from ahtbench.evaluate.pairs import Pair, partner_seed
 from ahtbench.evaluate.partner_set import PartnerSet
 from ahtbench.evaluate.references import Reference
@@ -78,14 +78,19 @@ class _Players:
         agent = self.agent(task.agent, task.layout, task.limits)
         partners = [self.partner(task.partners_module, p.partner_id) for p in task.pairs]
         first = task.pairs[0]
-        return play_layout(
-            agent,
-            partners,
-            task.layout,
-            first.episodes,
-            first.seed,
-            [partner_seed(p.seed, p.partner_id) for p in task.pairs],
-        )
+        seeds = [partner_seed(p.seed, p.partner_id) for p in task.pairs]
+        if not isinstance(task.agent, Reference):
+            return play_layout(agent, partners, task.layout, first.episodes, first.seed, seeds)
+        # A reference plays each partner alone: the chef draws from one random stream over its
+        # batch, and R_ref must not depend on which partners lacked a reference together.
+        alone = [
+            play_layout(agent, [partner], task.layout, first.episodes, first.seed, [seed])
+            for partner, seed in zip(partners, seeds, strict=True)
+        ]
+        split = TimeSplit()
+        for outcome in alone:
+            split.add(outcome.split)
+        return LayoutOutcome(tuple(o.pairs[0] for o in alone), split)
 
     def close(self) -> None:
         if self.sandbox is not None:
