@@ -125,12 +125,10 @@ class ScriptedChef:
         n = obs.shape[0]
         if self._last_pos.shape[0] != n:
             self.reset(n, int(self._rng.integers(1 << 31)))
-        move = u = None
-        if self._native.plan_step(obs):
-            move = _MOVES[self._rng.integers(0, 4, size=n)]
-            if self.config.horizon is None:
-                u = self._rng.random(n)
-        action, picked = self._native.finish_step(move, u)
+        needs_random = self._native.plan_step(obs)
+        action, picked = self._native.finish_step(
+            self._rng if needs_random else None, self.config.horizon is None
+        )
         if picked.any():
             self._spots[picked] = self._rng.random((int(picked.sum()), self.layout.n_cells))
         return action

@@ -160,6 +160,11 @@ class NativeStep:
         for name, x in (self._ints | self._flags).items():
             setattr(self.plan, name, _address(x))
         self.n_games = n
+        # The per-step inputs and outputs of chef_finish, with their C arguments made once.
+        self._move, self._u = np.empty(n, np.int64), np.empty(n, np.float64)
+        self._actions, self._picked = np.empty(n, np.int64), np.empty(n, np.uint8)
+        self._finish_args = [_address(x) for x in (self._move, self._u, self._actions)]
+        self._finish_args.append(_address(self._picked))
 
     def plan_step(self, obs: np.ndarray) -> int:
         """Plan one step from (B, H, W, 26) uint8 C-contiguous observations; returns how many
@@ -170,18 +175,18 @@ class NativeStep:
         return needs
 
     def finish_step(
-        self, rand_move: np.ndarray | None, rand_u: np.ndarray | None
+        self, rng: np.random.Generator | None, draw_u: bool
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Apply the random moves (or None where none were drawn); returns the (B,) int64
-        actions and the (B,) bool games whose player picked something up."""
-        actions = np.empty(self.n_games, np.int64)
-        picked = np.empty(self.n_games, np.uint8)
-        self.lib.chef_finish(
-            *self._args,
-            self.n_games,
-            None if rand_move is None else native.pointer(rand_move),
-            None if rand_u is None else native.pointer(rand_u),
-            native.pointer(actions),
-            native.pointer(picked),
-        )
-        return actions, picked.view(bool)
+        """Finish the step, drawing the random moves from `rng` (None: no game needs them) and,
+        with `draw_u`, the idle chefs' coin flips, as the numpy chef does; returns the (B,)
+        int64 actions (a new array) and the (B,) bool games whose player picked something up
+        (valid until the next step)."""
+        move = u = None
+        if rng is not None:
+            np.copyto(self._move, rng.integers(0, 4, size=self.n_games))  # 0..3: the moves
+            move = self._finish_args[0]
+            if draw_u:
+                rng.random(self.n_games, out=self._u)
+                u = self._finish_args[1]
+        self.lib.chef_finish(*self._args, self.n_games, move, u, *self._finish_args[2:])
+        return self._actions.copy(), self._picked.view(bool)
