@@ -606,7 +606,8 @@ def test_markdown_table_has_a_cell_per_header(board, paper, comparison, which):
 def test_markdown_ranking_shows_the_rounded_scores(board):
     rows = _md_rows(fmt.markdown_table(fmt.ranking_view(board)))[2:]
     for md, r in zip(rows, board.rows, strict=True):
-        assert md[1] == r.name and md[3].startswith(f"{r.overall.normalized:.2f} [")
+        shown = f"{r.overall.normalized + 0.0:.2f}".replace("-0.00", "0.00")  # zero has no sign
+        assert md[1] == r.name and md[3].startswith(f"{shown} [")
 
 
 def _read_csv(text: str) -> list[dict]:
