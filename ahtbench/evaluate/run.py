@@ -163,33 +163,24 @@ def evaluate(
             if not backend.is_local:  # locally this process plays too (`play_tasks`)
                 players.close()
             progress.start(sum(t.runs for t in tasks))
-            split = _run_tasks(
-                store,
-                tasks,
-                config,
-                workers,
-                players,
-                partner_set,
-                sub_id,
-                progress,
-                backend,
-                files,
-            )
-            while more := shared.wait():  # reference pairs whose claimant died: ours now
-                split.add(
-                    _run_tasks(
-                        store,
-                        more,
-                        config,
-                        workers,
-                        players,
-                        partner_set,
-                        sub_id,
-                        progress,
-                        backend,
-                        files,
-                    )
+
+            def run(batch: list[Task]):
+                return _run_tasks(
+                    store,
+                    batch,
+                    config,
+                    workers,
+                    players,
+                    partner_set,
+                    sub_id,
+                    progress,
+                    backend,
+                    files,
                 )
+
+            split = run(tasks)
+            while more := shared.wait():  # reference pairs whose claimant died: ours now
+                split.add(run(more))
             summary = summarize(store, sub_id, pairs, partner_set.version, references, ci=config.ci)
             summary["seed"] = config.seed
             summary["isolation"] = config.isolation
