@@ -32,7 +32,8 @@ def test_bundled_entry_manifest_records_how_it_was_made(layout, key):
     manifest = nets.read_manifest(path)
     extra = manifest.extra
     assert manifest.layout == layout and manifest.trainer == "ppo"
-    assert extra["entry"] == key and extra["budget"] == "standard"
+    assert extra["entry"] == key and extra["budget"] in ("standard", "full")
+    assert extra.get("training_seed", 0) == 0  # <key>.pt is seed 0, the one the board ranks
     assert manifest.steps > 0 and extra["wall_time_s"] > 0
     assert {"config", "git_revision", "ahtbench_version"} <= set(extra)
     assert path.stat().st_size < MAX_CHECKPOINT_BYTES
@@ -51,6 +52,22 @@ def test_bundled_files_leave_no_resume_state_behind():
     leftovers = [str(p) for p in Path(REFERENCE).rglob("*.resume.pt*")]
     leftovers += [str(p) for p in (partners.REPO_ROOT / "partners").rglob("*.resume.pt*")]
     assert not leftovers
+
+
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_a_layouts_entries_and_population_share_one_budget(layout):
+    import json
+
+    budgets = {
+        nets.read_manifest(REFERENCE / layout / f"{key}.pt").extra["budget"] for key in ENTRIES
+    }
+    budgets |= {m["extra"]["budget"] for m in _population_manifests(layout)}
+    assert len(budgets) == 1, f"{layout} mixes budgets {sorted(budgets)}"
+    if budgets == {"full"}:  # converged layouts bundle all three training seeds
+        for key in ENTRIES:
+            for k in (1, 2):
+                manifest = json.loads((REFERENCE / layout / f"{key}-seed{k}.json").read_text())
+                assert manifest["extra"]["training_seed"] == k
 
 
 def _population_manifests(layout: str) -> list[dict]:

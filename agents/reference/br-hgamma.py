@@ -1,6 +1,6 @@
 """Reference entry BR(H_gamma): one PPO checkpoint per layout, <layout>/br-hgamma.pt, made by
 
-    ahtbench train-reference --layouts <layout> --entries br-hgamma --budget standard
+    ahtbench train-reference --layouts <layout> --entries br-hgamma --budget <budget>   # the budget <layout>/br-hgamma.json names
 
 Evaluate it as the bundled leaderboard does:
 

@@ -2,7 +2,7 @@
 <layout>/br-hspeed.pt: a best response to self-play agent 0 acting with probability p = 1 or
 p = 0, made by
 
-    ahtbench train-reference --layouts <layout> --entries br-hspeed --budget standard
+    ahtbench train-reference --layouts <layout> --entries br-hspeed --budget <budget>   # the budget <layout>/br-hspeed.json names
 
 Evaluate it as the bundled leaderboard does:
 

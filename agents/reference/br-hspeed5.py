@@ -2,7 +2,7 @@
 a best response to self-play agent 0 acting with probability p in {0, 0.25, 0.5, 0.75, 1}
 (our wider variant of the seed paper's H_speed prior), made by
 
-    ahtbench train-reference --layouts <layout> --entries br-hspeed5 --budget standard
+    ahtbench train-reference --layouts <layout> --entries br-hspeed5 --budget <budget>   # the budget <layout>/br-hspeed5.json names
 
 Evaluate it as the bundled leaderboard does:
 

@@ -1,6 +1,6 @@
 """Reference entry BR(16): one PPO checkpoint per layout, <layout>/br16.pt, made by
 
-    ahtbench train-reference --layouts <layout> --entries br16 --budget standard
+    ahtbench train-reference --layouts <layout> --entries br16 --budget <budget>   # the budget <layout>/br16.json names
 
 Evaluate it as the bundled leaderboard does:
 

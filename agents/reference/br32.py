@@ -1,6 +1,6 @@
 """Reference entry BR(32): one PPO checkpoint per layout, <layout>/br32.pt, made by
 
-    ahtbench train-reference --layouts <layout> --entries br32 --budget standard
+    ahtbench train-reference --layouts <layout> --entries br32 --budget <budget>   # the budget <layout>/br32.json names
 
 Evaluate it as the bundled leaderboard does:
 

@@ -1,6 +1,6 @@
 """Reference entry BR(8): one PPO checkpoint per layout, <layout>/br8.pt, made by
 
-    ahtbench train-reference --layouts <layout> --entries br8 --budget standard
+    ahtbench train-reference --layouts <layout> --entries br8 --budget <budget>   # the budget <layout>/br8.json names
 
 Evaluate it as the bundled leaderboard does:
 

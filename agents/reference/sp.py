@@ -1,6 +1,6 @@
 """Reference entry SP: one PPO checkpoint per layout, <layout>/sp.pt, made by
 
-    ahtbench train-reference --layouts <layout> --entries sp --budget standard
+    ahtbench train-reference --layouts <layout> --entries sp --budget <budget>   # the budget <layout>/sp.json names
 
 Evaluate it as the bundled leaderboard does:
 
