@@ -647,10 +647,78 @@ def test_crossplay_csv_numbers_equal_the_store(db, board):
 
 def test_paper_csv_numbers_equal_the_paper_table(paper):
     rows = _read_csv(fmt.paper_csv(paper))
-    assert list(rows[0]) == list(fmt.PAPER_CSV_HEADER) and len(rows) == len(paper.rows) * 2
-    sp = next(r for r in rows if r["label"] == "SP" and r["layout"] == "cramped_room")
-    assert float(sp["mean"]) == pytest.approx(paper.rows[0].results["cramped_room"].mean)
-    assert sp["paper_table_1"] == "91.2 ± 3.1" and sp["env_steps"] == ""
+    # an entry with results: its seed-0 row and the mean row; everything else one row a layout
+    with_seeds = sum(1 for row in paper.rows for lay in paper.layouts if row.seeds.get(lay))
+    assert list(rows[0]) == list(fmt.PAPER_CSV_HEADER)
+    assert len(rows) == len(paper.rows) * 2 + with_seeds
+    sp = [r for r in rows if r["label"] == "SP" and r["layout"] == "cramped_room"]
+    assert [r["training_seed"] for r in sp] == ["0", "mean"]
+    assert float(sp[1]["mean"]) == pytest.approx(paper.rows[0].results["cramped_room"].mean)
+    assert sp[1]["paper_table_1"] == "91.2 ± 3.1" and sp[1]["env_steps"] == ""
+
+
+# -- an entry's three training seeds ----------------------------------------------------------
+
+SEED_LEVELS = {0: 90, 1: 60, 2: 120}
+
+
+@pytest.fixture(scope="module")
+def seeded(tmp_path_factory) -> lb.Results:
+    """SP stored with its training seeds 1 and 2 (proxy human only, as the refresh does)."""
+    path = tmp_path_factory.mktemp("seeds") / "results.sqlite"
+    with Store(path) as s:
+        _add(s, "reference:chef", "ahtbench.scripted:ScriptedChef", 160, reference=True)
+        _add(s, FLOOR.name, FLOOR.factory, 40, reference=True)
+        _add(s, "SP", "/repo/agents/reference/sp.py", SEED_LEVELS[0])
+        for k in (1, 2):
+            _add(s, f"SP seed {k}", f"/repo/agents/reference/sp-seed{k}.py", SEED_LEVELS[k])
+        _add(s, "SP seed 3", "/repo/agents/reference/sp-seed3.py", 300)  # no such seed
+    return lb.load_results([path])
+
+
+def test_other_training_seeds_are_not_ranked(seeded):
+    roles = {s.name: (s.role, s.entry, s.training_seed) for s in seeded.submissions}
+    assert roles["SP"] == (lb.REFERENCE, "sp", 0)
+    assert roles["SP seed 1"] == roles["SP seed 2"][:2] + (1,) == (lb.SEED_ROLE, "sp", 1)
+    assert roles["SP seed 3"][0] == lb.SUBMISSION
+    names = {r.name for r in lb.leaderboard(seeded).rows}
+    assert "SP" in names and not names & {"SP seed 1", "SP seed 2"}
+
+
+def test_paper_table_gives_the_mean_over_seeds_and_the_se_across_them(seeded, tmp_path):
+    table = lb.paper_table(seeded, ["cramped_room"], entries_dir=tmp_path)
+    sp = table.rows[0]
+    seed_means = [sp.seeds["cramped_room"][k].mean for k in (0, 1, 2)]
+    got = sp.results["cramped_room"]
+    assert got.training_seeds == (0, 1, 2) and got.across_seeds
+    assert got.mean == pytest.approx(np.mean(seed_means))
+    assert got.se == pytest.approx(np.std(seed_means, ddof=1) / np.sqrt(3))
+    assert seed_means[1] < seed_means[0] < seed_means[2]  # each seed is its own submission
+    assert fmt.paper_view(table).rows[0][1].text == f"{got.mean:.1f} ± {got.se:.1f}"
+    rows = [r for r in _read_csv(fmt.paper_csv(table)) if r["label"] == "SP"]
+    assert [r["training_seed"] for r in rows] == ["0", "1", "2", "mean"]
+    assert [float(r["mean"]) for r in rows[:3]] == pytest.approx(seed_means)
+
+
+def test_an_entry_with_seed_0_only_is_marked_so(paper):
+    cell = next(r for r in fmt.paper_view(paper).rows if r[0].text == "SP")[1]
+    assert cell.text.endswith(" (seed 0)")
+
+
+def test_refresh_plan_evaluates_other_seeds_where_their_checkpoints_are(tmp_path):
+    for name in ("sp.py", "sp-seed1.py", "sp-seed2.py", "br8-seed1.py"):
+        (tmp_path / name).write_text("")
+    (tmp_path / "coordination_ring").mkdir()
+    (tmp_path / "coordination_ring" / "sp-seed1.pt").write_text("")
+    (tmp_path / "coordination_ring" / "br8-seed1.pt").write_text("")  # br8.py is missing
+    plan = lb.refresh_plan(tmp_path)
+    assert plan.seeds == (
+        lb.RefreshRun(
+            "SP seed 1", tmp_path / "sp-seed1.py", ("coordination_ring",), lb.SEED_PARTNERS
+        ),
+    )
+    assert [r.label for r in plan.runs(["cramped_room"])] == ["SP", lb.RANDOM_FLOOR_NAME]
+    assert plan.runs(["coord_ring"])[-1].layouts == ("coordination_ring",)
 
 
 def test_comparison_csv_numbers_equal_the_comparison(comparison):
@@ -832,6 +900,34 @@ def test_cli_paper_markdown_is_the_paper_table(db):
         "cramped_room, from the paper (Table 1)",
     ]
     assert [r[0] for r in rows[2 : 2 + len(ENTRIES)]] == [e.label for e in ENTRIES.values()]
+
+
+def test_an_ordering_compares_each_step_later_minus_earlier(results):
+    chain = lb.compare_chain(results, ["SP", "BR(8)", "mine"])
+    assert [(c.b, c.a) for c in chain] == [("SP", "BR(8)"), ("BR(8)", "mine")]
+    step = lb.compare(results, "BR(8)", "SP").rows[-1].normalized
+    assert chain[0].rows[-1].normalized.diff == pytest.approx(step.diff)
+    view = fmt.chain_view(chain)
+    assert [r[0].text for r in view.rows] == ["SP < BR(8)", "BR(8) < mine"]
+    # the fixture's levels: BR(8) 120 above SP 90, mine 60 below BR(8)
+    assert [r[-1].text for r in view.rows] == ["holds", "reversed"]
+
+
+def test_a_verdict_needs_a_ci_clear_of_zero():
+    def diff(lo, hi):
+        return stats.PairedDifference(1, 0.0, 0.0, (lo + hi) / 2, (lo, hi))
+
+    assert fmt.chain_verdict(diff(0.01, 0.2)) == "holds"
+    assert fmt.chain_verdict(diff(-0.2, -0.01)) == "reversed"
+    assert fmt.chain_verdict(diff(-0.1, 0.1)) == "not resolved"
+
+
+def test_cli_compare_of_an_ordering_and_of_one_name(db):
+    code, out, _ = _cli(["--db", str(db), "--compare", "SP", "BR(8)", "mine", "--format", "csv"])
+    rows = _read_csv(out)
+    assert code == 0 and list(rows[0]) == list(fmt.CHAIN_CSV_HEADER) and len(rows) == 2
+    code, out, err = _cli(["--db", str(db), "--compare", "SP"])
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "two names" in err
 
 
 def test_cli_compare_prints_each_category(db):
@@ -1035,23 +1131,25 @@ def test_bundled_leaderboard_shows_the_six_entries_on_all_five_layouts(bundled_b
     assert all(r.rank is not None and set(r.layouts) == set(lb.LAYOUTS) for r in refs)
 
 
-def test_readme_paper_table_is_the_commands_output():
-    code, out, _ = _cli(
-        [
-            "--db",
-            str(BUNDLED / "results.sqlite"),
-            "--paper",
-            "--format",
-            "md",
-            "--layouts",
-            "cramped_room",
-        ]
-    )
+OTHER_LAYOUTS = "asymmetric_advantages,coordination_ring,forced_coordination,counter_circuit"
+PAPER_ORDERING = ["SP", "BR(8)", "BR(16)", "BR(32)", "BR(H_speed)"]
+README_BLOCKS = {  # marker -> the arguments of `ahtbench leaderboard --db <bundled> ... --format md`
+    "paper-table": ["--paper", "--layouts", "cramped_room"],
+    "paper-table-others": ["--paper", "--layouts", OTHER_LAYOUTS],
+    "ordering-table": ["--compare", *PAPER_ORDERING, "--layouts", "cramped_room"],
+}
+
+
+@pytest.mark.parametrize("marker", README_BLOCKS)
+def test_readme_tables_are_the_commands_output(marker):
+    argv = ["--db", str(BUNDLED / "results.sqlite"), *README_BLOCKS[marker], "--format", "md"]
+    code, out, _ = _cli(argv)
     text = (REPO / "README.md").read_text()
-    block = re.search(r"<!-- paper-table:start -->\n(.*?)<!-- paper-table:end -->", text, re.S)
+    block = re.search(rf"<!-- {marker}:start -->\n(.*?)<!-- {marker}:end -->", text, re.S)
+    shown = " ".join(f"'{a}'" if "(" in a else a for a in argv)
     assert code == 0 and block and block.group(1).strip() == out.strip(), (
-        "paste the output of `ahtbench leaderboard --db leaderboard/results.sqlite --paper "
-        "--format md --layouts cramped_room` between the paper-table markers in README.md"
+        f"paste the output of `ahtbench leaderboard {shown}` between the {marker} markers in "
+        "README.md"
     )
 
 

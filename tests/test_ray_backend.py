@@ -162,7 +162,7 @@ def test_leaderboard_refresh_hands_the_backend_to_every_evaluation(monkeypatch, 
     refresh = importlib.import_module("ahtbench.leaderboard.refresh")
     seen = []
     monkeypatch.setattr(ev, "evaluate", lambda config, **kw: seen.append(config))
-    monkeypatch.setattr(refresh, "_compact", lambda db: None)
+    monkeypatch.setattr(refresh, "compact", lambda db: None)
     plan = refresh.RefreshPlan(tuple((f"E{i}", tmp_path / f"e{i}.py") for i in range(2)))
     choice = BackendChoice("ray", "10.0.0.1:6379")
     refresh.refresh(plan, tmp_path / "r.sqlite", backend=choice)

@@ -1,5 +1,6 @@
 import csv
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -299,3 +300,24 @@ def test_measured_self_play_return_is_kept_and_the_weights_untouched(smoke, tmp_
     before = nets.read_manifest(tmp_path / "a.pt")
     assert ref.measure_self_play(tmp_path / "a.pt") == before.extra["self_play_return"]
     assert nets.read_manifest(tmp_path / "a.pt").sha256 == before.sha256
+
+
+def test_train_partners_self_play_trains_and_registers_the_held_out_seeds(tmp_path, capsys):
+    from ahtbench import cli
+
+    argv = ["train-partners", "self-play", "--layouts", "cramped_room", "--budget", "smoke"]
+    argv += ["--out", str(tmp_path), "--threads", "1"]
+    assert cli.main(argv) == 0
+    index = ref.read_index(tmp_path / "self-play.json")
+    assert sorted(index) == [
+        ref.sp_partner_id(s, "cramped_room") for s in entries.HELD_OUT_SP_SEEDS
+    ]
+    for spec in index.values():
+        manifest = nets.read_manifest(Path(spec["asset"]))
+        assert spec["split"] == "held-out" and spec["sha256"] == manifest.sha256
+        assert manifest.extra["budget"] == "smoke" and "self_play_return" in manifest.extra
+    before = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "cramped_room").glob("*.pt")}
+    capsys.readouterr()
+    assert cli.main(argv) == 0  # trained with this recipe: kept, not retrained
+    after = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "cramped_room").glob("*.pt")}
+    assert after == before and "registered in" in capsys.readouterr().out

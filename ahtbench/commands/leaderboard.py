@@ -80,10 +80,11 @@ def register(subparsers) -> None:
     )
     mode.add_argument(
         "--compare",
-        nargs=2,
-        metavar=("A", "B"),
-        help="per-category differences A - B with paired bootstrap CIs (pairs: the same "
-        "partner, layout and seat)",
+        nargs="+",
+        metavar="NAME",
+        help="A B: per-category differences A - B with paired bootstrap CIs (pairs: the same "
+        "partner, layout and seat); A B C ...: whether the ordering A < B < C ... holds, one "
+        "row per step (later minus earlier)",
     )
     mode.add_argument(
         "--human",
@@ -151,7 +152,12 @@ def run(args: argparse.Namespace) -> int:
         return _emit_single(view, csv_text, formats, out_dir, out, err)
     results = lb.load_results(paths)
 
+    if args.compare and len(args.compare) > 2:
+        chain = lb.compare_chain(results, args.compare, args.layouts, args.categories)
+        return _emit_single(fmt.chain_view(chain), fmt.chain_csv(chain), formats, out_dir, out, err)
     if args.compare:
+        if len(args.compare) < 2:
+            raise UserError("--compare needs two names (A B), or more for an ordering (A B C ...)")
         cmp = lb.compare(results, *args.compare, args.layouts, args.categories)
         view = fmt.comparison_view(cmp)
         return _emit_single(view, fmt.comparison_csv(cmp), formats, out_dir, out, err)
@@ -191,8 +197,9 @@ def _refresh(plan: lb.RefreshPlan, db: Path, args: argparse.Namespace, err: Cons
 
     if not plan.found:
         lb.refresh(plan, db)  # raises the UserError that says what is missing
-    for label, path in plan.agents:
-        err.print(f"evaluating {label} ({path}) into {db}", highlight=False)
+    for run in plan.runs(args.layouts):
+        where = f" ({run.partners} on {', '.join(run.layouts)})" if run.partners != "*" else ""
+        err.print(f"evaluating {run.label} ({run.path}){where} into {db}", highlight=False)
         columns = (
             TextColumn("{task.description}"),
             BarColumn(),
@@ -203,16 +210,17 @@ def _refresh(plan: lb.RefreshPlan, db: Path, args: argparse.Namespace, err: Cons
         with RichProgress(
             *columns, console=err, transient=True, disable=not err.is_terminal
         ) as bar:
-            task = bar.add_task(label, total=None)
+            task = bar.add_task(run.label, total=None)
             progress = Progress(
                 start=lambda total, t=task: bar.update(t, total=total),
                 advance=lambda runs, episodes, t=task: bar.update(t, advance=runs),
-                note=lambda text, t=task, name=label: bar.update(t, description=f"{name}: {text}"),
+                note=lambda text, t=task, name=run.label: bar.update(
+                    t, description=f"{name}: {text}"
+                ),
             )
-            (evaluation,) = lb.refresh(
-                lb.RefreshPlan(((label, path),)),
+            evaluation = lb.evaluate_run(
+                run,
                 db,
-                args.layouts,
                 args.episodes,
                 args.workers,
                 args.registry,
@@ -220,7 +228,8 @@ def _refresh(plan: lb.RefreshPlan, db: Path, args: argparse.Namespace, err: Cons
                 backend=backend_from_args(args),
             )
         played = 2 * (len(evaluation.pairs) - evaluation.skipped)
-        err.print(f"{label}: {played} runs played, {2 * evaluation.skipped} already stored")
+        err.print(f"{run.label}: {played} runs played, {2 * evaluation.skipped} already stored")
+    lb.compact(db)
 
 
 def _emit_single(view, csv_text: str, formats, out_dir: Path | None, out, err) -> int:

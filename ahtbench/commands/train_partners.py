@@ -14,6 +14,8 @@ from ahtbench.overcooked.layouts import ALIASES, LAYOUTS
 
 
 def register(subparsers) -> None:
+    from ahtbench.train.entries import BUDGETS
+
     p = subparsers.add_parser(
         "train-partners",
         help="retrain bundled partners (bc: behaviour cloning on human data)",
@@ -51,6 +53,38 @@ def register(subparsers) -> None:
     )
     b.set_defaults(run=run_bc)
 
+    sp = sub.add_parser(
+        "self-play",
+        help="the held-out self-play partners sp-s1000, sp-s1001 (PPO, seeds no trainer sees)",
+        description="Train the held-out self-play partners (PPO self-play of the reserved seeds "
+        "1000 and 1001) at a training budget's recipe, and register them in "
+        "partners/self-play.json with their sha256. Agents already trained with that recipe are "
+        "kept, so an interrupted run resumes. New weights are a new partner set: bump "
+        "PARTNER_SET_VERSION in ahtbench/partners.py.",
+    )
+    add_list_option(
+        sp,
+        "--layouts",
+        default=list(LAYOUTS),
+        metavar="LAYOUT",
+        help="layouts (default: all five classic layouts)",
+    )
+    sp.add_argument(
+        "--budget",
+        default="full",
+        choices=list(BUDGETS),
+        help="the recipe, as in train-reference (default: full, the converged one)",
+    )
+    sp.add_argument(
+        "--out",
+        type=Path,
+        metavar="DIR",
+        help="write DIR/<layout>/sp-s<seed>.pt and DIR/self-play.json instead of the bundled "
+        "partners/self-play/ and partners/self-play.json",
+    )
+    sp.add_argument("--threads", type=int, default=2, help="torch threads (default: 2)")
+    sp.set_defaults(run=run_self_play)
+
 
 def parse_layouts(text: str | Sequence[str], why: str = "human data exists for") -> list[str]:
     """Classic layout names (aliases allowed) from a list option's value or a comma-separated
@@ -87,4 +121,31 @@ def run_bc(args: argparse.Namespace) -> int:
                 f"{m['wall_time_s']:.0f} s, sha256 {m['file_sha256'][:12]}",
                 highlight=False,
             )
+    return 0
+
+
+def run_self_play(args: argparse.Namespace) -> int:
+    import torch
+
+    from ahtbench.commands.train_reference import training_progress
+    from ahtbench.partners import SELF_PLAY_INDEX
+    from ahtbench.train.entries import BUDGETS
+    from ahtbench.train.reference import train_held_out_partners
+
+    if args.threads < 1:
+        raise UserError("--threads must be at least 1")
+    layouts = parse_layouts(args.layouts, why="self-play partners are trained on")
+    torch.set_num_threads(args.threads)
+    out = {}
+    if args.out is not None:
+        out = {"out_dir": args.out, "index_path": args.out / "self-play.json"}
+    console = Console()
+    with training_progress(console) as progress:
+        specs = train_held_out_partners(layouts, BUDGETS[args.budget], progress=progress, **out)
+    index = out.get("index_path", SELF_PLAY_INDEX)
+    for pid, spec in sorted(specs.items()):
+        console.print(
+            f"{pid}: {spec['asset']}, sha256 {spec['sha256'][:12]}", highlight=False, soft_wrap=True
+        )
+    console.print(f"registered in {index}", highlight=False)
     return 0

@@ -36,6 +36,7 @@ from ahtbench.leaderboard.compare import (
     Comparison,
     ComparisonRow,
     compare,
+    compare_chain,
 )
 from ahtbench.leaderboard.paper import (
     MISSING_COST,
@@ -61,7 +62,11 @@ from ahtbench.leaderboard.ranking import (
     leaderboard,
 )
 from ahtbench.leaderboard.refresh import (
+    SEED_PARTNERS,
     RefreshPlan,
+    RefreshRun,
+    compact,
+    evaluate_run,
     refresh,
     refresh_plan,
 )
@@ -75,6 +80,7 @@ from ahtbench.leaderboard.results import (
     RANDOM_AGENT,
     RANDOM_FLOOR_NAME,
     REFERENCE,
+    SEED_ROLE,
     SUBMISSION,
     USER_DB,
     Cell,
@@ -119,6 +125,7 @@ __all__ = [
     "Results",
     "Row",
     "SEED_SEARCH",
+    "SEED_ROLE",
     "SUBMISSION",
     "StoredSubmission",
     "Task",
@@ -126,6 +133,7 @@ __all__ = [
     "TrainingCost",
     "USER_DB",
     "compare",
+    "compare_chain",
     "current_versions",
     "default_db_paths",
     "evaluation_seeds",
@@ -133,6 +141,10 @@ __all__ = [
     "learning_curves",
     "load_results",
     "paper_table",
+    "RefreshRun",
+    "SEED_PARTNERS",
+    "compact",
+    "evaluate_run",
     "refresh",
     "refresh_plan",
     "resolve_categories",

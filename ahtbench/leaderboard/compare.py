@@ -91,3 +91,25 @@ def compare(
             )
         )
     return Comparison(a, b, layouts, tuple(rows), _provenance_of(results, layouts, categories))
+
+
+def compare_chain(
+    results: Results,
+    names: Sequence[str],
+    layouts: Sequence[str] | None = None,
+    categories: Sequence[str] | None = None,
+    reps: int = BOOTSTRAP_REPS,
+    random_state: int = STATS_SEED,
+) -> tuple[Comparison, ...]:
+    """Whether an ordering ``names[0] < names[1] < ...`` holds: each consecutive pair compared
+    as `compare` does, the later minus the earlier (``Comparison.a`` is the later one).
+
+    Raises:
+        UserError: fewer than two names, or as `compare`.
+    """
+    if len(names) < 2:
+        raise UserError("--compare needs at least two names")
+    return tuple(
+        compare(results, later, earlier, layouts, categories, reps, random_state)
+        for earlier, later in zip(names, names[1:], strict=False)
+    )

@@ -7,7 +7,7 @@ import csv
 import json
 import re
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
 
@@ -45,12 +45,25 @@ PAPER_LAYOUT = "cramped_room"
 
 @dataclass(frozen=True)
 class ProxyHumanResult:
-    """Mean sparse return with the proxy human on one layout, both seats' episodes pooled."""
+    """Mean sparse return with the proxy human on one layout, both seats' episodes pooled.
+
+    For a reference entry it is over its training seeds: the mean of their means ± the SE
+    across seeds (with one seed: that seed's episode SE), `episodes` in all.
+
+    Attributes:
+        training_seeds: the entry's seeds it is over, () for any other submission.
+    """
 
     partner_id: str
     mean: float
     se: float
     episodes: int
+    training_seeds: tuple[int, ...] = ()
+
+    @property
+    def across_seeds(self) -> bool:
+        """Whether `se` is the SE across training seeds (not over episodes)."""
+        return len(self.training_seeds) > 1
 
 
 @dataclass(frozen=True)
@@ -87,7 +100,9 @@ class PaperRow:
     or another submission with proxy-human results.
 
     Attributes:
-        results: layout -> result with the proxy human (None: not evaluated there).
+        results: layout -> result with the proxy human (None: not evaluated there); for an
+            entry, over its training seeds.
+        seeds: layout -> training seed -> that seed's result (entries only, else empty).
         costs: layout -> training cost; None for submissions that are not reference entries.
         paper: the seed paper's Table 1 figure (cramped_room), as printed there.
     """
@@ -97,6 +112,7 @@ class PaperRow:
     results: dict[str, ProxyHumanResult | None]
     costs: dict[str, TrainingCost] | None
     paper: str | None
+    seeds: dict[str, dict[int, ProxyHumanResult]] = field(default_factory=dict)
 
     @property
     def cost(self) -> TrainingCost | None:
@@ -117,21 +133,23 @@ class PaperTable:
 def paper_table(
     results: Results, layouts: Sequence[str] | None = None, entries_dir: Path = ENTRIES_DIR
 ) -> PaperTable:
-    """Return with the held-out proxy human (mean ± SE) per layout and training cost, for the
-    reference entries (rows SP ... BR(H_gamma)), then any other submission with such results
-    (floor rows labelled "(floor)")."""
+    """Return with the held-out proxy human per layout and training cost, for the reference
+    entries (rows SP ... BR(H_gamma): the mean over their stored training seeds ± the SE across
+    seeds), then any other submission with such results (mean ± SE over episodes; floor rows
+    labelled "(floor)")."""
     layouts = resolve_layouts(results, layouts)
-    by_entry = {s.entry: s for s in results.ranked if s.entry}
     rows = []
     for entry in ENTRIES.values():
-        sub = by_entry.get(entry.key)
+        subs = results.training_seeds(entry.key)
+        seeds = {lay: _seed_results(subs, lay) for lay in layouts}
         rows.append(
             PaperRow(
                 entry.label,
                 entry.key,
-                {lay: _proxy_human(sub, lay) if sub else None for lay in layouts},
+                {lay: _over_seeds(seeds[lay]) for lay in layouts},
                 {lay: training_cost(entries_dir, lay, entry.key) for lay in layouts},
                 PAPER_TABLE_1.get(entry.key),
+                {lay: found for lay, found in seeds.items() if found},
             )
         )
     for sub in results.ranked:
@@ -156,6 +174,33 @@ def _proxy_human(sub: StoredSubmission, layout: str) -> ProxyHumanResult | None:
     returns = np.concatenate(seats)
     mean, se = stats.mean_and_se(returns)
     return ProxyHumanResult(", ".join(partners), float(mean), float(se), len(returns))
+
+
+def _seed_results(subs: dict[int, StoredSubmission], layout: str) -> dict[int, ProxyHumanResult]:
+    """Training seed -> its result with the proxy human, for the seeds stored on `layout`; none
+    if seed 0 (the ranked entry) is not among them."""
+    found = {k: _proxy_human(sub, layout) for k, sub in sorted(subs.items())}
+    found = {k: r for k, r in found.items() if r is not None}
+    return found if 0 in found else {}
+
+
+def _over_seeds(seeds: dict[int, ProxyHumanResult]) -> ProxyHumanResult | None:
+    """The mean over training seeds of their mean returns ± the SE across seeds (one seed: its
+    own result)."""
+    if not seeds:
+        return None
+    if len(seeds) == 1:
+        ((k, only),) = seeds.items()
+        return replace(only, training_seeds=(k,))
+    means = np.array([r.mean for r in seeds.values()], np.float64)
+    first = next(iter(seeds.values()))
+    return ProxyHumanResult(
+        first.partner_id,
+        float(means.mean()),
+        float(means.std(ddof=1) / np.sqrt(len(means))),
+        sum(r.episodes for r in seeds.values()),
+        tuple(seeds),
+    )
 
 
 _SP_ID = re.compile(r"^sp-s(?P<seed>[0-9]+)/")

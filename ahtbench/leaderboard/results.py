@@ -18,7 +18,7 @@ from ahtbench.hashing import sha256_file
 from ahtbench.overcooked.layouts import ALIASES, LAYOUTS
 from ahtbench.partners import REPO_ROOT, Category
 from ahtbench.store import Store
-from ahtbench.train.entries import ENTRIES
+from ahtbench.train.entries import ENTRIES, TRAINING_SEEDS
 from ahtbench.web.records import HUMAN_CATEGORIES, HUMAN_CATEGORY
 
 BUNDLED_DIR = REPO_ROOT / "leaderboard"
@@ -33,6 +33,7 @@ REFERENCE = "reference"
 SUBMISSION = "submission"
 NORMALIZER = "normalizer"
 FLOOR_ROLE = "floor"
+SEED_ROLE = "seed"  # a reference entry's training seed k >= 1: in the paper table, never ranked
 
 LAYOUTS_ORDER = {name: i for i, name in enumerate(LAYOUTS)}
 
@@ -50,11 +51,13 @@ class StoredSubmission:
     Attributes:
         uid: "<file index>:<submission id>", unique over the merged files.
         name: its name in the store.
-        role: REFERENCE (a reference entry), FLOOR_ROLE (the floor reference or the random
-            example agent), SUBMISSION or NORMALIZER.
+        role: REFERENCE (a reference entry: its training seed 0), SEED_ROLE (its training
+            seed k >= 1, ``<label> seed <k>`` from ``<key>-seed<k>.py``), FLOOR_ROLE (the floor
+            reference or the random example agent), SUBMISSION or NORMALIZER.
         kind: python, checkpoint or reference.
         fingerprint: sha256 over the agent and the files it loaded.
         entry: the reference entry's key (``sp``, ``br8``, ...) or None.
+        training_seed: the entry's training seed (0 for the ranked one), or None.
         cells: (layout, partner id, seat) -> (N,) float64 episode returns, every finished run
             pooled in store order.
         categories: (layout, partner id) -> partner category.
@@ -76,6 +79,7 @@ class StoredSubmission:
     run_seeds: frozenset[tuple[str, int]]
     finished: str
     human: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    training_seed: int | None = None
 
     def tasks(self, layouts: Iterable[str], categories: Iterable[str]) -> list[TaskKey]:
         """(layout, partner) tasks with both seats stored, sorted as the evaluator sorts them."""
@@ -123,7 +127,17 @@ class Results:
 
     @property
     def ranked(self) -> tuple[StoredSubmission, ...]:
-        return tuple(s for s in self.submissions if s.role != NORMALIZER)
+        """Everything a ranking shows: all but the normalizers and the entries' other seeds."""
+        return tuple(s for s in self.submissions if s.role not in (NORMALIZER, SEED_ROLE))
+
+    def training_seeds(self, entry: str) -> dict[int, StoredSubmission]:
+        """Training seed -> the stored submission of reference entry `entry` (seed 0 is the
+        ranked entry; the others are SEED_ROLE rows)."""
+        return {
+            s.training_seed: s
+            for s in self.submissions
+            if s.entry == entry and s.role in (REFERENCE, SEED_ROLE)
+        }
 
     def get(self, name: str) -> StoredSubmission:
         """The shown submission called `name`.
@@ -268,13 +282,13 @@ def load_results(paths: Sequence[str | Path], versions: tuple[str, str] | None =
     submissions = []
     random_sha = sha256_file(RANDOM_AGENT) if RANDOM_AGENT.is_file() else None
     for row in subs.itertuples(index=False):
-        entry = _entry_key(row.name, row.path)
+        entry, training_seed = _entry_of(row.name, row.path)
         if row.name == FLOOR.name:
             role = FLOOR_ROLE
         elif row.is_reference:
             role = NORMALIZER
         elif entry:
-            role = REFERENCE
+            role = REFERENCE if training_seed == 0 else SEED_ROLE
         else:
             role = FLOOR_ROLE if row.sha256 == random_sha else SUBMISSION
         submissions.append(
@@ -290,6 +304,7 @@ def load_results(paths: Sequence[str | Path], versions: tuple[str, str] | None =
                 run_seeds=frozenset(seeds[row.uid]),
                 finished=str(finished.get(row.uid, "")),
                 human=np.array(human.get(tuple(agent_of[row.uid]), []), np.float64),
+                training_seed=training_seed,
             )
         )
     return Results(tuple(submissions), *versions, sources, total - len(submissions))
@@ -311,12 +326,14 @@ def _shown_versions(subs, preferred: tuple[str, str]) -> tuple[str, str]:
     return tuple(counts.sort_values(["n", "newest"]).index[-1])
 
 
-def _entry_key(name: str, path: str) -> str | None:
-    """The key of the reference entry this submission is (its label and `<key>.py`), or None."""
+def _entry_of(name: str, path: str) -> tuple[str | None, int | None]:
+    """(key, training seed) of the reference entry this submission is (stored under
+    `Entry.seed_label` from `Entry.agent_file`), or (None, None)."""
     for entry in ENTRIES.values():
-        if name == entry.label and Path(path).name == f"{entry.key}.py":
-            return entry.key
-    return None
+        for k in TRAINING_SEEDS:
+            if name == entry.seed_label(k) and Path(path).name == entry.agent_file(k):
+                return entry.key, k
+    return None, None
 
 
 def _category_rank(category: str) -> tuple[int, str]:

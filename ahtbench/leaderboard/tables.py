@@ -13,7 +13,7 @@ import numpy as np
 from ahtbench.leaderboard.compare import Comparison
 from ahtbench.leaderboard.paper import PAPER_LAYOUT, PaperTable
 from ahtbench.leaderboard.ranking import Leaderboard
-from ahtbench.leaderboard.views import View
+from ahtbench.leaderboard.views import View, chain_verdict
 
 # -- terminal, Markdown, LaTeX -----------------------------------------------------------------
 
@@ -225,6 +225,7 @@ PAPER_CSV_HEADER = (
     "entry",
     "label",
     "layout",
+    "training_seed",
     "partner_id",
     "mean",
     "se",
@@ -237,27 +238,35 @@ PAPER_CSV_HEADER = (
 
 
 def paper_csv(table: PaperTable) -> str:
-    """One row per (row of the paper table, layout); training cost per layout."""
+    """One row per (row of the paper table, layout, training seed); training cost per layout.
+
+    A reference entry has a row per stored training seed (its mean ± SE over episodes) and a
+    row with training_seed ``mean`` (the table's figure: the mean over seeds ± the SE across
+    them); other rows have an empty training_seed."""
     rows = []
     for row in table.rows:
         for lay in table.layouts:
             res = row.results.get(lay)
             cost = row.costs.get(lay) if row.costs else None
-            rows.append(
-                (
-                    row.entry or "",
-                    row.label,
-                    lay,
-                    res.partner_id if res else "",
-                    res.mean if res else None,
-                    res.se if res else None,
-                    res.episodes if res else None,
-                    row.paper if lay == PAPER_LAYOUT else None,
-                    cost.sp_models if cost else None,
-                    cost.env_steps if cost else None,
-                    cost.wall_s if cost else None,
+            found = [(str(k), r) for k, r in row.seeds.get(lay, {}).items()]
+            found += [("mean" if row.entry and res else "", res)]
+            for seed, r in found:
+                rows.append(
+                    (
+                        row.entry or "",
+                        row.label,
+                        lay,
+                        seed,
+                        r.partner_id if r else "",
+                        r.mean if r else None,
+                        r.se if r else None,
+                        r.episodes if r else None,
+                        row.paper if lay == PAPER_LAYOUT else None,
+                        cost.sp_models if cost else None,
+                        cost.env_steps if cost else None,
+                        cost.wall_s if cost else None,
+                    )
                 )
-            )
     return _csv(PAPER_CSV_HEADER, rows)
 
 
@@ -300,3 +309,37 @@ def comparison_csv(cmp: Comparison) -> str:
         for r in cmp.rows
     ]
     return _csv(COMPARISON_CSV_HEADER, rows)
+
+
+CHAIN_CSV_HEADER = (
+    "earlier",
+    "later",
+    "cells",
+    "normalized_diff",
+    "normalized_diff_lo",
+    "normalized_diff_hi",
+    "return_diff",
+    "return_diff_lo",
+    "return_diff_hi",
+    "verdict",
+)
+
+
+def chain_csv(chain: Sequence[Comparison]) -> str:
+    """One row per consecutive pair of the ordering: later minus earlier (see `chain_view`)."""
+    rows = []
+    for cmp in chain:
+        every = next(r for r in cmp.rows if r.group == "all")
+        rows.append(
+            (
+                cmp.b,
+                cmp.a,
+                every.returns.n,
+                every.normalized.diff,
+                *every.normalized.diff_ci,
+                every.returns.diff,
+                *every.returns.diff_ci,
+                chain_verdict(every.normalized),
+            )
+        )
+    return _csv(CHAIN_CSV_HEADER, rows)

@@ -4,14 +4,23 @@ rendered by every format, so the terminal, Markdown, LaTeX and HTML tables alway
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from ahtbench import stats
 from ahtbench.evaluate.references import FLOOR
 from ahtbench.leaderboard.compare import Comparison
-from ahtbench.leaderboard.paper import PAPER_LAYOUT, PROXY_HUMAN, PaperTable, TrainingCost
+from ahtbench.leaderboard.paper import (
+    PAPER_LAYOUT,
+    PROXY_HUMAN,
+    PaperRow,
+    PaperTable,
+    ProxyHumanResult,
+    TrainingCost,
+)
 from ahtbench.leaderboard.ranking import Leaderboard, Provenance
 from ahtbench.leaderboard.results import FLOOR_ROLE, REFERENCE
+from ahtbench.train.entries import TRAINING_SEEDS
 
 FORMATS = ("terminal", "md", "csv", "latex", "html")
 CI_TEXT = "95% bootstrap CI"
@@ -205,6 +214,14 @@ def below_floor_text(lb: Leaderboard) -> str:
     )
 
 
+def _proxy_human_text(row: PaperRow, res: ProxyHumanResult) -> str:
+    text = f"{res.mean:.1f} ± {res.se:.1f}"
+    if row.entry and res.training_seeds != TRAINING_SEEDS:
+        many = len(res.training_seeds) > 1
+        text += f" (seed{'s' if many else ''} {', '.join(map(str, res.training_seeds))})"
+    return text
+
+
 def paper_view(table: PaperTable) -> View:
     """Rows SP ... BR(H_gamma) (then other submissions): proxy-human return ± SE per layout, the
     seed paper's Table 1 column beside cramped_room, and training cost."""
@@ -219,7 +236,7 @@ def paper_view(table: PaperTable) -> View:
         cells = [Cell(row.label, row.label)]
         for lay in table.layouts:
             res = row.results.get(lay)
-            cells.append(Cell(f"{res.mean:.1f} ± {res.se:.1f}", res.mean) if res else Cell("-"))
+            cells.append(Cell(_proxy_human_text(row, res), res.mean) if res else Cell("-"))
             if lay == PAPER_LAYOUT:
                 cells.append(Cell(row.paper or "-", row.paper))
         cost = row.cost or TrainingCost(None, None, None)
@@ -229,11 +246,18 @@ def paper_view(table: PaperTable) -> View:
         cells.append(_steps(cost.env_steps))
         cells.append(_duration(cost.wall_s))
         rows.append(tuple(cells))
-    n = sorted({r.episodes for row in table.rows for r in row.results.values() if r})
+    per_checkpoint = [r for row in table.rows for r in row.results.values() if r and not row.entry]
+    per_checkpoint += [r for row in table.rows for by in row.seeds.values() for r in by.values()]
+    n = sorted({r.episodes for r in per_checkpoint})
+    seeds = ", ".join(map(str, TRAINING_SEEDS))
     notes = [
-        "proxy human: mean sparse return ± standard error with the held-out behaviour-cloned "
-        f"proxy human ({PROXY_HUMAN}/<layout>-v1, BC on the human test split), over "
-        f"{'/'.join(map(str, n)) or 'no'} episodes (both seats pooled).",
+        "proxy human: mean sparse return with the held-out behaviour-cloned proxy human "
+        f"({PROXY_HUMAN}/<layout>-v1, BC on the human test split), over "
+        f"{'/'.join(map(str, n)) or 'no'} episodes per checkpoint (both seats pooled).",
+        f"Reference entries: the mean over training seeds {seeds} of each seed's mean ± the "
+        f"standard error across the {len(TRAINING_SEEDS)} seeds; '(seed 0)': only seed 0 is "
+        "trained on that layout, ± the standard error over its episodes. Other rows: ± the "
+        "standard error over episodes.",
         "Training cost: self-play agents trained for the entry (the SP entry is one; a best "
         "response's partners count for every entry that uses them), their and the entry's "
         "environment steps and wall-clock time"
@@ -298,6 +322,61 @@ def comparison_view(cmp: Comparison) -> View:
         f"{cmp.a} vs {cmp.b}",
         headers,
         (False,) + (True,) * 7,
+        tuple(rows),
+        notes,
+    )
+
+
+def chain_verdict(diff: stats.PairedDifference) -> str:
+    """'holds' where the 95% CI of later minus earlier is above 0, 'reversed' below 0, else
+    'not resolved'."""
+    lo, hi = diff.diff_ci
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return "-"
+    return "holds" if lo > 0 else "reversed" if hi < 0 else "not resolved"
+
+
+def chain_view(chain: Sequence[Comparison]) -> View:
+    """One row per consecutive pair of an ordering A < B < C ...: the later minus the earlier
+    over every shared cell (score and return), with paired bootstrap CIs, and whether the
+    ordering holds."""
+    headers = (
+        "ordering",
+        "cells",
+        "score difference [95% CI]",
+        "return difference [95% CI]",
+        "verdict",
+    )
+    rows = []
+    for cmp in chain:
+        every = next(r for r in cmp.rows if r.group == "all")
+        verdict = chain_verdict(every.normalized)
+        rows.append(
+            (
+                Cell(f"{cmp.b} < {cmp.a}"),
+                Cell(str(every.returns.n), every.returns.n),
+                _ci(every.normalized.diff, every.normalized.diff_ci, 3),
+                _ci(every.returns.diff, every.returns.diff_ci, 1),
+                Cell(verdict, verdict),
+            )
+        )
+    first = chain[0]
+    notes = (
+        "Each row: the later minus the earlier agent of one step of the ordering, paired on the "
+        f"(partner, layout, seat) cells both were evaluated on ({', '.join(first.layouts)}): the "
+        "mean normalized score (cells of uninformative partners left out) and the mean return. "
+        "CIs: percentile bootstrap "
+        f"resampling cells with replacement ({first.provenance.reps} resamples, "
+        f"random_state={first.provenance.random_state}). verdict, from the score difference: "
+        "holds (its CI is above 0), reversed (below 0) or not resolved (the CI contains 0).",
+        provenance_text(first.provenance),
+    )
+    names = [chain[0].b] + [cmp.a for cmp in chain]
+    return View(
+        "compare",
+        " < ".join(names) + ": does the ordering hold?",
+        headers,
+        (False, True, True, True, False),
         tuple(rows),
         notes,
     )

@@ -117,6 +117,15 @@ class Entry:
         `<key>-seed<k>.pt`."""
         return f"{self.key}.pt" if training_seed == 0 else f"{self.key}-seed{training_seed}.pt"
 
+    def agent_file(self, training_seed: int) -> str:
+        """The agent file in agents/reference that loads `checkpoint_name(training_seed)`."""
+        return self.checkpoint_name(training_seed).removesuffix(".pt") + ".py"
+
+    def seed_label(self, training_seed: int) -> str:
+        """The name its training seed is stored under: the label for seed 0 (the ranked one),
+        else ``<label> seed <k>``."""
+        return self.label if training_seed == 0 else f"{self.label} seed {training_seed}"
+
 
 ENTRIES = MappingProxyType(
     {

@@ -464,6 +464,37 @@ def write_index(specs: dict[str, dict], path: Path = SELF_PLAY_INDEX) -> None:
     path.write_text(json.dumps(sorted(specs.values(), key=lambda d: d["id"]), indent=1) + "\n")
 
 
+def train_held_out_partners(
+    layouts: Sequence[str],
+    budget: Budget,
+    out_dir: Path = REPO_ROOT / "partners" / "self-play",
+    index_path: Path = SELF_PLAY_INDEX,
+    progress: Callable[[str, int, dict], None] | None = None,
+) -> dict[str, dict]:
+    """Train the held-out self-play partners (seeds HELD_OUT_SP_SEEDS) of `layouts` at
+    `budget`'s recipe into ``out_dir/<layout>`` and register them in `index_path`, a layout at a
+    time (an interrupted run keeps the finished layouts; agents of this recipe are kept).
+
+    Returns:
+        their specs by partner id. Changing them is a new partner set: bump
+        `partners.PARTNER_SET_VERSION`.
+    """
+    specs: dict[str, dict] = {}
+    for layout in layouts:
+        steps = budget.recipe(layout).sp_steps * len(HELD_OUT_SP_SEEDS)
+        held = train_self_play(
+            layout,
+            HELD_OUT_SP_SEEDS,
+            budget,
+            out_dir / layout,
+            held_out=True,
+            progress=_bind(progress, f"{layout}: held-out self-play", steps),
+        )
+        write_index({**read_index(index_path), **held}, index_path)
+        specs |= held
+    return specs
+
+
 def train_reference(
     layouts: Sequence[str],
     entry_keys: Sequence[str],

@@ -1,0 +1,19 @@
+"""Reference entry BR(H_gamma), training seed 1: <layout>/br-hgamma-seed1.pt, made with the
+others by `ahtbench train-reference --layouts <layout> --budget full`.
+
+The leaderboard ranks seed 0 (br-hgamma.py); the paper-style table averages seeds 0-2 with
+the proxy human, so `ahtbench leaderboard --refresh` evaluates this file as
+
+    ahtbench evaluate agents/reference/br-hgamma-seed1.py \
+        --name 'BR(H_gamma) seed 1' --partners 'human-proxy/*'
+"""
+
+from pathlib import Path
+
+from ahtbench.nets import PolicyAgent
+
+HERE = Path(__file__).resolve().parent
+
+
+def make_agent(layout: str) -> PolicyAgent:
+    return PolicyAgent.from_checkpoint(HERE / layout / "br-hgamma-seed1.pt")

@@ -1,0 +1,19 @@
+"""Reference entry BR(8), training seed 2: <layout>/br8-seed2.pt, made with the
+others by `ahtbench train-reference --layouts <layout> --budget full`.
+
+The leaderboard ranks seed 0 (br8.py); the paper-style table averages seeds 0-2 with
+the proxy human, so `ahtbench leaderboard --refresh` evaluates this file as
+
+    ahtbench evaluate agents/reference/br8-seed2.py \
+        --name 'BR(8) seed 2' --partners 'human-proxy/*'
+"""
+
+from pathlib import Path
+
+from ahtbench.nets import PolicyAgent
+
+HERE = Path(__file__).resolve().parent
+
+
+def make_agent(layout: str) -> PolicyAgent:
+    return PolicyAgent.from_checkpoint(HERE / layout / "br8-seed2.pt")
