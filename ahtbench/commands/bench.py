@@ -162,9 +162,11 @@ def run_train(args: argparse.Namespace) -> int:
     import torch
 
     from ahtbench.errors import UserError
+    from ahtbench.nets import PolicyAgent
     from ahtbench.overcooked import engine
     from ahtbench.train import kernels
     from ahtbench.train.ppo import PPOConfig, train
+    from ahtbench.train.reference import SELF_PLAY_EVAL_GAMES, SELF_PLAY_EVAL_SEED, self_play_return
 
     shape = {
         name: getattr(args, name) if getattr(args, name) is not None else getattr(PPOConfig, name)
@@ -194,12 +196,23 @@ def run_train(args: argparse.Namespace) -> int:
         result = train(config, members=args.members)
     returns = [r["episode_return"] for r in result.curve if not math.isnan(r["episode_return"])]
     env_steps = result.env_steps * args.members
+    # each agent with itself, as train-reference checks its self-play thresholds (seeds are
+    # --seed + k, the population's seeds for --seed 0)
+    with console.status(f"playing each of the {args.members} agents with itself"):
+        self_play = [
+            self_play_return(config.layout, PolicyAgent(result.net.member(k)))
+            for k in range(args.members)
+        ]
     figures = {
         "env_steps_per_s": env_steps / result.seconds,
         "env_steps": env_steps,
         "members": args.members,
         "seconds": result.seconds,
         "final_return": returns[-1] if returns else None,
+        "self_play_returns": dict(
+            zip(range(args.seed, args.seed + args.members), self_play, strict=True)
+        ),
+        "self_play_games": SELF_PLAY_EVAL_GAMES,
         "layout": config.layout,
         "threads": args.threads,
         "games": config.games,
@@ -215,6 +228,11 @@ def run_train(args: argparse.Namespace) -> int:
         f"{config.layout}: {env_steps:,} env steps in {result.seconds:.1f} s = "
         f"[bold]{figures['env_steps_per_s']:,.0f}[/] env-steps/s; last mean return "
         f"{figures['final_return']}"
+    )
+    console.print(
+        f"with themselves ({SELF_PLAY_EVAL_GAMES} games, seed {SELF_PLAY_EVAL_SEED}): "
+        + ", ".join(f"seed {k} {v:g}" for k, v in figures["self_play_returns"].items()),
+        highlight=False,
     )
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

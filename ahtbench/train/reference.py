@@ -200,22 +200,27 @@ SELF_PLAY_EVAL_GAMES = 100
 SELF_PLAY_EVAL_SEED = 7_777
 
 
+def self_play_return(layout: str, agent: nets.PolicyAgent) -> float:
+    """The mean sparse return of `agent` playing with itself over SELF_PLAY_EVAL_GAMES games
+    (seed SELF_PLAY_EVAL_SEED), rounded to 0.01: what the self-play thresholds are checked on."""
+    import numpy as np
+
+    from ahtbench.rollout import play
+
+    episodes = play(layout, agent, agent, SELF_PLAY_EVAL_GAMES, seed=SELF_PLAY_EVAL_SEED)
+    return round(float(np.mean(episodes.returns)), 2)
+
+
 def measure_self_play(path: Path) -> float:
     """The mean sparse return of checkpoint `path` playing with itself over
     SELF_PLAY_EVAL_GAMES games, recorded in its manifest (measured once; the weights and their
     sha256 are unchanged)."""
     from dataclasses import replace as replace_manifest
 
-    import numpy as np
-
-    from ahtbench.rollout import play
-
     manifest = nets.read_manifest(path)
     if "self_play_return" in manifest.extra:
         return float(manifest.extra["self_play_return"])
-    agent = nets.PolicyAgent.from_checkpoint(path)
-    episodes = play(manifest.layout, agent, agent, SELF_PLAY_EVAL_GAMES, seed=SELF_PLAY_EVAL_SEED)
-    value = round(float(np.mean(episodes.returns)), 2)
+    value = self_play_return(manifest.layout, nets.PolicyAgent.from_checkpoint(path))
     extra = {
         **manifest.extra,
         "self_play_return": value,
