@@ -66,7 +66,8 @@ def test_bench_train_takes_the_shaping_fraction_and_reports_it(tmp_path):
     out = tmp_path / "train.json"
     args = ["bench", "train", "--steps", "256", "--threads", "1", "--json", str(out)]
     assert (
-        main([*args, "--games", "4", "--rollout-steps", "16", "--shaped-reward-fraction", "1"]) == 0
+        main([*args, "--games", "4", "--rollout-steps", "16", "--set", "shaped_reward_fraction=1"])
+        == 0
     )
     assert json.loads(out.read_text())["shaped_reward_fraction"] == 1.0
 
@@ -76,7 +77,9 @@ def test_bench_train_takes_the_shaping_fraction_and_reports_it(tmp_path):
     [
         ["--minibatches", "0"],
         ["--games", "1", "--rollout-steps", "1", "--minibatches", "3"],
-        ["--shaped-reward-fraction", "0"],
+        ["--set", "shaped_reward_fraction=0"],
+        ["--set", "ent_coef=lots"],
+        ["--set", "seed=3"],
     ],
 )
 def test_bench_train_refuses_impossible_batch_shapes(bad, capsys):

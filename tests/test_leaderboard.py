@@ -1133,7 +1133,8 @@ def test_bundled_leaderboard_shows_the_six_entries_on_all_five_layouts(bundled_b
 
 OTHER_LAYOUTS = "asymmetric_advantages,coordination_ring,forced_coordination,counter_circuit"
 PAPER_ORDERING = ["SP", "BR(8)", "BR(16)", "BR(32)", "BR(H_speed)"]
-README_BLOCKS = {  # marker -> the arguments of `ahtbench leaderboard --db <bundled> ... --format md`
+# marker -> the arguments of `ahtbench leaderboard --db <bundled> ... --format md`
+README_BLOCKS = {
     "paper-table": ["--paper", "--layouts", "cramped_room"],
     "paper-table-others": ["--paper", "--layouts", OTHER_LAYOUTS],
     "ordering-table": ["--compare", *PAPER_ORDERING, "--layouts", "cramped_room"],

@@ -67,11 +67,13 @@ def register(subparsers) -> None:
     ):
         tr.add_argument(f"--{name}", type=int, help=f"{what} (default: the trainer's)")
     tr.add_argument(
-        "--shaped-reward-fraction",
-        type=float,
-        metavar="F",
-        help="fraction of training over which the shaped-reward weight falls to 0 (default: the "
-        "trainer's 0.5; the full budget uses 1.0 on counter_circuit)",
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="change a PPO hyperparameter from the trainer's default, as a full-budget recipe "
+        f"does (repeatable): {', '.join(RECIPE_FIELDS)}; e.g. --set shaped_reward_fraction=1.0 "
+        "(counter_circuit's full recipe)",
     )
     tr.add_argument("--json", type=Path, metavar="PATH", help="write the figures as JSON")
     tr.set_defaults(run=run_train)
@@ -156,6 +158,45 @@ def run_env(args: argparse.Namespace) -> int:
     return 0
 
 
+# PPOConfig fields a recipe may change (`train.entries.Recipe.changes`), each with its valid range.
+RECIPE_FIELDS = {
+    "lr": (0.0, 1.0),
+    "gamma": (0.0, 1.0),
+    "gae_lambda": (0.0, 1.0),
+    "clip": (0.0, 10.0),
+    "ent_coef": (0.0, 10.0),
+    "vf_coef": (0.0, 10.0),
+    "max_grad_norm": (0.0, 1e6),
+    "shaped_reward_fraction": (0.0, 1.0),
+}
+
+
+def recipe_changes(items: list[str]) -> dict[str, float]:
+    """``FIELD=VALUE`` words as PPOConfig changes.
+
+    Raises:
+        UserError: an unknown field, or a value that is not a number in its range (the lower
+            bound excluded).
+    """
+    from ahtbench.errors import UserError
+
+    changes = {}
+    for item in items:
+        field, _, text = item.partition("=")
+        field = field.strip()
+        if field not in RECIPE_FIELDS:
+            raise UserError(f"--set {item!r}: choose a field from {', '.join(RECIPE_FIELDS)}")
+        lo, hi = RECIPE_FIELDS[field]
+        try:
+            value = float(text)
+        except ValueError:
+            value = float("nan")
+        if not lo < value <= hi:
+            raise UserError(f"--set {field} needs a number in ({lo:g}, {hi:g}], got {text!r}")
+        changes[field] = value
+    return changes
+
+
 def run_train(args: argparse.Namespace) -> int:
     import math
 
@@ -180,16 +221,14 @@ def run_train(args: argparse.Namespace) -> int:
         )
     if shape["minibatches"] > 2 * shape["games"] * shape["rollout_steps"]:
         raise UserError("--minibatches is larger than the samples of one rollout")
-    fraction = args.shaped_reward_fraction
-    if fraction is not None and not 0 < fraction <= 1:
-        raise UserError(f"--shaped-reward-fraction must be in (0, 1], got {fraction:g}")
+    changes = recipe_changes(args.set)
     torch.set_num_threads(args.threads)
     config = PPOConfig(
         layout=get_layout(args.layout).name,
         env_steps=args.steps,
         seed=args.seed,
         **shape,
-        **({} if fraction is None else {"shaped_reward_fraction": fraction}),
+        **changes,
     )
     console = Console()
     with console.status(f"training self-play PPO for {config.updates} updates"):
@@ -219,6 +258,7 @@ def run_train(args: argparse.Namespace) -> int:
         "rollout_steps": config.rollout_steps,
         "minibatches": config.minibatches,
         "shaped_reward_fraction": config.shaped_reward_fraction,
+        "changes": changes,
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
         # which code ran: the C fast paths, or the numpy and torch code they replace
         "kernels": kernels.status(),
