@@ -589,7 +589,7 @@ for _layout in LAYOUTS:
         )
 
 
-# --- self-play partners trained by `ahtbench train-reference --held-out-partners` --------------
+# --- held-out self-play partners trained by `ahtbench train-partners self-play` -----------------
 # Their specs (with pinned sha256) are data written by the trainer, not code.
 SELF_PLAY_INDEX = REPO_ROOT / "partners" / "self-play.json"
 if SELF_PLAY_INDEX.is_file():
