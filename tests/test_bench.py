@@ -183,3 +183,14 @@ def test_bench_train_plays_each_agent_with_itself_as_train_reference_does(tmp_pa
     ref.train_self_play("cramped_room", [0, 1], smoke, tmp_path / "population")
     want = {str(s): ref.measure_self_play(tmp_path / "population" / f"sp-s{s}.pt") for s in (0, 1)}
     assert got == want
+
+
+def test_bench_train_takes_a_layout_file(tmp_path):
+    from ahtbench.cli import main
+
+    grid = tmp_path / "tall.layout"
+    grid.write_text("XXPXX\nO1 2O\nX   X\nX   X\nXDXSX\n")
+    out = tmp_path / "train.json"
+    args = ["bench", "train", "--layout", str(grid), "--steps", "256", "--threads", "1"]
+    assert main([*args, "--games", "4", "--rollout-steps", "16", "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["layout"] == str(grid)

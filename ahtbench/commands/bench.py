@@ -224,7 +224,8 @@ def run_train(args: argparse.Namespace) -> int:
     changes = recipe_changes(args.set)
     torch.set_num_threads(args.threads)
     config = PPOConfig(
-        layout=get_layout(args.layout).name,
+        # a classic layout by its canonical name; a grid file by its path, which the trainer reads
+        layout=args.layout if Path(args.layout).is_file() else get_layout(args.layout).name,
         env_steps=args.steps,
         seed=args.seed,
         **shape,
