@@ -38,6 +38,15 @@ def make_player(name: str, layout: str, stack: contextlib.ExitStack | None = Non
     except ImportError:
         partners = None
     if partners is not None and hasattr(partners, "build"):
+        spec = partners.get_spec(name)  # an unknown id fails here, in one line
+        if spec.layout != layout:
+            same = f"{name.split('/')[0]}/{layout}-v1"
+            hint = (
+                f"use {same}"
+                if same in partners.PARTNERS
+                else f"partners exist for the classic layouts only (--layout {spec.layout})"
+            )
+            raise UserError(f"partner {name!r} plays on {spec.layout}, not on {layout}; {hint}")
         return partners.build(name)
     raise UserError(f"unknown player {name!r}: use one of {', '.join(BUILTIN_PLAYERS)}")
 
