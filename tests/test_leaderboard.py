@@ -1060,6 +1060,26 @@ def test_refresh_stores_the_entries_under_their_labels(refreshed):
     }, err
 
 
+def test_refresh_evaluates_other_training_seeds_with_their_partners_only(tmp_path, monkeypatch):
+    import importlib
+
+    refresh = importlib.import_module("ahtbench.leaderboard.refresh")
+    monkeypatch.setattr(refresh, "SEED_PARTNERS", "circling/*")  # the fake registry has no BC
+    entries = tmp_path / "reference"
+    (entries / "cramped_room").mkdir(parents=True)
+    for name in ("sp.py", "sp-seed1.py"):
+        shutil.copy(REPO / "agents" / "examples" / "random_agent.py", entries / name)
+    (entries / "cramped_room" / "sp-seed1.pt").write_text("")  # only its presence counts here
+    db = tmp_path / "r.sqlite"
+    argv = ["--refresh", "--entries", str(entries), "--db", str(db), "--out", str(tmp_path / "o")]
+    code, _, err = _cli([*argv, "--layouts", "cramped_room", "--episodes", "2", "--registry", FAKE])
+    results = lb.load_results([db])
+    seed = results.get("SP seed 1")
+    assert code == 0 and seed.role == lb.SEED_ROLE and seed.training_seed == 1, err
+    assert {pid for _, pid in seed.categories} == {"circling/cramped_room-v1"}
+    assert "SP seed 1" not in {r.name for r in lb.leaderboard(results).rows}
+
+
 def test_refresh_says_which_entries_it_skipped(refreshed):
     _, _, err, _, _ = refreshed
     assert "skipping BR(16)" in err and "skipping SP" not in err
