@@ -913,6 +913,16 @@ def test_an_ordering_compares_each_step_later_minus_earlier(results):
     assert [r[-1].text for r in view.rows] == ["holds", "reversed"]
 
 
+def test_an_ordering_of_entries_shows_their_proxy_human_seed_means(results, tmp_path):
+    chain = lb.compare_chain(results, ["SP", "BR(8)", "mine"], ["cramped_room"])
+    paper = lb.paper_table(results, ["cramped_room"], entries_dir=tmp_path)
+    view = fmt.chain_view(chain, paper)
+    sp, br8 = (paper.rows[i].results["cramped_room"] for i in (0, 1))
+    want = f"{br8.mean - sp.mean:.1f} ± {np.hypot(br8.se, sp.se):.1f} (1 seed)"
+    assert [r[-1].text for r in view.rows] == [want, "-"]  # "mine" is no reference entry
+    assert "proxy human, mean over training seeds" in view.headers[-1]
+
+
 def test_a_verdict_needs_a_ci_clear_of_zero():
     def diff(lo, hi):
         return stats.PairedDifference(1, 0.0, 0.0, (lo + hi) / 2, (lo, hi))

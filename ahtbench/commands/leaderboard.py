@@ -154,7 +154,9 @@ def run(args: argparse.Namespace) -> int:
 
     if args.compare and len(args.compare) > 2:
         chain = lb.compare_chain(results, args.compare, args.layouts, args.categories)
-        return _emit_single(fmt.chain_view(chain), fmt.chain_csv(chain), formats, out_dir, out, err)
+        paper = lb.paper_table(results, chain[0].layouts, args.entries)
+        view = fmt.chain_view(chain, paper)
+        return _emit_single(view, fmt.chain_csv(chain), formats, out_dir, out, err)
     if args.compare:
         if len(args.compare) < 2:
             raise UserError("--compare needs two names (A B), or more for an ordering (A B C ...)")

@@ -260,7 +260,8 @@ def paper_view(table: PaperTable) -> View:
         "standard error over episodes.",
         "Training cost: self-play agents trained for the entry (the SP entry is one; a best "
         "response's partners count for every entry that uses them), their and the entry's "
-        "environment steps and wall-clock time"
+        "environment steps and wall-clock time, for training seed 0 (another seed of a best "
+        "response reuses the population)"
         + (f", summed over the {len(table.layouts)} layouts" if len(table.layouts) > 1 else "")
         + "; '-': no manifest in agents/reference.",
     ]
@@ -327,6 +328,12 @@ def comparison_view(cmp: Comparison) -> View:
     )
 
 
+def _seed_means(paper: PaperTable) -> dict[str, ProxyHumanResult]:
+    """Label -> an entry's proxy-human result over its training seeds on the table's layout."""
+    (layout,) = paper.layouts
+    return {r.label: r.results[layout] for r in paper.rows if r.entry and r.results.get(layout)}
+
+
 def chain_verdict(diff: stats.PairedDifference) -> str:
     """'holds' where the 95% CI of later minus earlier is above 0, 'reversed' below 0, else
     'not resolved'."""
@@ -336,10 +343,11 @@ def chain_verdict(diff: stats.PairedDifference) -> str:
     return "holds" if lo > 0 else "reversed" if hi < 0 else "not resolved"
 
 
-def chain_view(chain: Sequence[Comparison]) -> View:
+def chain_view(chain: Sequence[Comparison], paper: PaperTable | None = None) -> View:
     """One row per consecutive pair of an ordering A < B < C ...: the later minus the earlier
     over every shared cell (score and return), with paired bootstrap CIs, and whether the
-    ordering holds."""
+    ordering holds. With `paper` (the paper-style table of the chain's one layout), also the
+    difference of the entries' proxy-human means over training seeds ± its SE."""
     headers = (
         "ordering",
         "cells",
@@ -347,19 +355,29 @@ def chain_view(chain: Sequence[Comparison]) -> View:
         "return difference [95% CI]",
         "verdict",
     )
+    seeds = _seed_means(paper) if paper is not None and len(paper.layouts) == 1 else None
+    if seeds is not None:
+        headers += ("proxy human, mean over training seeds: difference ± SE",)
     rows = []
     for cmp in chain:
         every = next(r for r in cmp.rows if r.group == "all")
         verdict = chain_verdict(every.normalized)
-        rows.append(
-            (
-                Cell(f"{cmp.b} < {cmp.a}"),
-                Cell(str(every.returns.n), every.returns.n),
-                _ci(every.normalized.diff, every.normalized.diff_ci, 3),
-                _ci(every.returns.diff, every.returns.diff_ci, 1),
-                Cell(verdict, verdict),
-            )
+        row = (
+            Cell(f"{cmp.b} < {cmp.a}"),
+            Cell(str(every.returns.n), every.returns.n),
+            _ci(every.normalized.diff, every.normalized.diff_ci, 3),
+            _ci(every.returns.diff, every.returns.diff_ci, 1),
+            Cell(verdict, verdict),
         )
+        if seeds is not None:
+            later, earlier = seeds.get(cmp.a), seeds.get(cmp.b)
+            if later and earlier:
+                diff, se = later.mean - earlier.mean, math.hypot(later.se, earlier.se)
+                n = min(len(later.training_seeds), len(earlier.training_seeds))
+                row += (Cell(f"{diff:.1f} ± {se:.1f} ({n} seed{'s' * (n > 1)})", diff),)
+            else:
+                row += (Cell("-"),)
+        rows.append(row)
     first = chain[0]
     notes = (
         "Each row: the later minus the earlier agent of one step of the ordering, paired on the "
@@ -369,14 +387,21 @@ def chain_view(chain: Sequence[Comparison]) -> View:
         f"resampling cells with replacement ({first.provenance.reps} resamples, "
         f"random_state={first.provenance.random_state}). verdict, from the score difference: "
         "holds (its CI is above 0), reversed (below 0) or not resolved (the CI contains 0).",
-        provenance_text(first.provenance),
     )
+    if seeds is not None:
+        notes += (
+            "proxy human, mean over training seeds: the later minus the earlier reference "
+            "entry's figure in the paper-style table (the mean over training seeds of each "
+            "seed's mean return with the proxy human), ± the square root of the sum of their "
+            "squared SEs across seeds (a seed's episode SE where only seed 0 is trained).",
+        )
+    notes += (provenance_text(first.provenance),)
     names = [chain[0].b] + [cmp.a for cmp in chain]
     return View(
         "compare",
         " < ".join(names) + ": does the ordering hold?",
         headers,
-        (False, True, True, True, False),
+        (False, True, True, True, False) + (True,) * (seeds is not None),
         tuple(rows),
         notes,
     )
