@@ -1168,6 +1168,12 @@ README_BLOCKS = {
     "paper-table": ["--paper", "--layouts", "cramped_room"],
     "paper-table-others": ["--paper", "--layouts", OTHER_LAYOUTS],
     "ordering-table": ["--compare", *PAPER_ORDERING, "--layouts", "cramped_room"],
+    "ordering-table-asymmetric": [
+        "--compare",
+        *PAPER_ORDERING,
+        "--layouts",
+        "asymmetric_advantages",
+    ],
 }
 
 
