@@ -8,7 +8,7 @@ What is shown:
   once, from the first file). One (ahtbench version, partner-set version) is shown: the running
   code's where the files have results for it, else the one with the most submissions; of
   several submissions with one name, the newest. Everything else is counted as hidden.
-* **Reference entries** are the six entries of `ahtbench.train.entries.ENTRIES`, evaluated as
+* **Reference entries** are the entries of `ahtbench.train.entries.ENTRIES`, evaluated as
   ``agents/reference/<key>.py`` under their labels (``SP``, ``BR(8)``, ...): their training
   seed 0. They are ranked like any other submission and marked as references. Their training
   seeds 1 and 2 (``<key>-seed<k>.py``, stored as ``<label> seed <k>``, proxy human only) are
