@@ -2,10 +2,49 @@
 
 from __future__ import annotations
 
+import functools
 import multiprocessing
+import os
+import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
 from typing import Any
+
+# How often a worker checks that the process that started it is still alive.
+PARENT_CHECK_S = 0.5
+
+
+def die_with_parent(parent_pid: int, initializer: Callable[..., None] | None, *args: Any) -> None:
+    """A pool worker's initializer: exit as soon as the process that started the pool is gone,
+    then run `initializer(*args)`.
+
+    A pool's workers outlive a parent killed with SIGKILL (they wait for work forever, each with
+    its sandboxed submission); a daemon thread polling the parent's pid ends them instead.
+    Polling, not prctl(PR_SET_PDEATHSIG): that fires when the parent *thread* that spawned the
+    worker ends, which a pool does from whichever thread submits.
+    """
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_CHECK_S)
+        os._exit(1)
+
+    if os.getppid() != parent_pid:  # the parent died before this worker got here
+        os._exit(1)
+    threading.Thread(target=watch, name="ahtbench-parent-watch", daemon=True).start()
+    if initializer is not None:
+        initializer(*args)
+
+
+def worker_pool(workers: int, initializer=None, initargs: tuple = ()) -> ProcessPoolExecutor:
+    """A spawn pool of `workers` processes that end when this process ends, however it ends."""
+    return ProcessPoolExecutor(
+        workers,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=functools.partial(die_with_parent, os.getpid(), initializer),
+        initargs=initargs,
+    )
 
 
 class LocalBackend:
@@ -19,9 +58,7 @@ class LocalBackend:
     def __init__(self, workers: int, initializer: Callable[[], None] | None = None) -> None:
         self.workers = workers
         self.slots = workers
-        self._pool = ProcessPoolExecutor(
-            workers, mp_context=multiprocessing.get_context("spawn"), initializer=initializer
-        )
+        self._pool = worker_pool(workers, initializer)
 
     def submit(self, fn: Callable[..., Any], *args: Any, cpus: int = 1) -> Future:
         return self._pool.submit(fn, *args)

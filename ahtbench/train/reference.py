@@ -575,14 +575,13 @@ def train_reference(
         return [r for layout in layouts for r in rows[layout]]
 
     import multiprocessing
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures import FIRST_COMPLETED, wait
 
-    context = multiprocessing.get_context("spawn")
-    with context.Manager() as manager:
+    from ahtbench.backends.local import worker_pool
+
+    with multiprocessing.get_context("spawn").Manager() as manager:
         queue = manager.Queue()
-        with ProcessPoolExecutor(
-            workers, mp_context=context, initializer=_init_worker, initargs=(threads,)
-        ) as pool:
+        with worker_pool(workers, _init_worker, (threads,)) as pool:
             pending = {pool.submit(_train_layout_in_worker, *job, queue): job[0] for job in jobs}
             while pending:
                 done, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
