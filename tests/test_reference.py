@@ -10,6 +10,7 @@ from ahtbench.errors import UserError
 from ahtbench.partners import HeldOutPartnerError, PartnerRegistry, spec_from_dict
 from ahtbench.rollout import play
 from ahtbench.train import entries
+from ahtbench.train import plan as train_plan
 from ahtbench.train import reference as ref
 
 ENTRIES = ("sp", "br8", "br-hgamma")
@@ -124,15 +125,17 @@ def test_finished_population_agents_are_restored_from_the_cache(smoke, tmp_path,
 
 def test_plan_lists_runs_with_steps_and_marks_what_is_done(smoke, tmp_path):
     out, _ = smoke
-    rows = ref.plan(["cramped_room"], ["br8"], SMOKE, out)
+    rows = train_plan.plan(["cramped_room"], ["br8"], SMOKE, out)
     assert [r["run"] for r in rows] == ["self-play seeds 0-7"] + [
         f"BR(8) seed {k}" for k in entries.TRAINING_SEEDS
     ]
     assert all(r["done"] and r["estimate_s"] == 0 for r in rows)
-    fresh = ref.plan(["cramped_room"], ["br8"], entries.BUDGETS["full"], tmp_path)
+    fresh = train_plan.plan(["cramped_room"], ["br8"], entries.BUDGETS["full"], tmp_path)
     assert not any(r["done"] for r in fresh)
     assert fresh[0]["env_steps"] == 8 * 5_000_000 and fresh[1]["env_steps"] == 10_000_000
-    assert fresh[0]["estimate_s"] == pytest.approx(8 * 5_000_000 / ref.POPULATION_STEPS_PER_S)
+    assert fresh[0]["estimate_s"] == pytest.approx(
+        8 * 5_000_000 / train_plan.POPULATION_STEPS_PER_S
+    )
 
 
 def test_plan_command_prints_the_total_and_trains_nothing(tmp_path, capsys):

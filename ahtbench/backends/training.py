@@ -249,6 +249,7 @@ def train_reference_on_ray(
     module docstring); same arguments, same files, same summary rows."""
     from ahtbench.train import reference
     from ahtbench.train.entries import ENTRIES, HELD_OUT_SP_SEEDS
+    from ahtbench.train.plan import seed_span
 
     ray = import_ray()
     save_every_s = resume_every_s()
@@ -276,7 +277,7 @@ def train_reference_on_ray(
                     continue  # restored from this machine's cache, as the local command does
                 what = "held-out self-play" if held else "self-play"
                 run = _Run(
-                    key=f"{layout}: {what} seeds {reference._seed_span(group)}",
+                    key=f"{layout}: {what} seeds {seed_span(group)}",
                     layout=layout,
                     target=folder,
                     resume_file=reference.work_dir(folder)

@@ -152,7 +152,8 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from ahtbench.train.entries import BUDGETS, ENTRIES
-    from ahtbench.train.reference import plan, train_reference
+    from ahtbench.train.plan import plan
+    from ahtbench.train.reference import train_reference
 
     keys = args.entries
     if not keys:
