@@ -152,14 +152,12 @@ def run(args: argparse.Namespace) -> int:
         return _emit_single(view, csv_text, formats, out_dir, out, err)
     results = lb.load_results(paths)
 
-    if args.compare and len(args.compare) > 2:
+    if args.compare and len(args.compare) != 2:  # an ordering (compare_chain refuses one name)
         chain = lb.compare_chain(results, args.compare, args.layouts, args.categories)
         paper = lb.paper_table(results, chain[0].layouts, args.entries)
         view = fmt.chain_view(chain, paper)
         return _emit_single(view, fmt.chain_csv(chain), formats, out_dir, out, err)
     if args.compare:
-        if len(args.compare) < 2:
-            raise UserError("--compare needs two names (A B), or more for an ordering (A B C ...)")
         cmp = lb.compare(results, *args.compare, args.layouts, args.categories)
         view = fmt.comparison_view(cmp)
         return _emit_single(view, fmt.comparison_csv(cmp), formats, out_dir, out, err)

@@ -41,6 +41,11 @@ class Comparison:
     rows: tuple[ComparisonRow, ...]
     provenance: Provenance
 
+    @property
+    def overall(self) -> ComparisonRow:
+        """The row over every shared cell (group "all", always the last)."""
+        return self.rows[-1]
+
 
 def compare(
     results: Results,
@@ -108,7 +113,7 @@ def compare_chain(
         UserError: fewer than two names, or as `compare`.
     """
     if len(names) < 2:
-        raise UserError("--compare needs at least two names")
+        raise UserError("--compare needs two names (A B), or more for an ordering (A B C ...)")
     return tuple(
         compare(results, later, earlier, layouts, categories, reps, random_state)
         for earlier, later in zip(names, names[1:], strict=False)

@@ -60,11 +60,6 @@ class ProxyHumanResult:
     episodes: int
     training_seeds: tuple[int, ...] = ()
 
-    @property
-    def across_seeds(self) -> bool:
-        """Whether `se` is the SE across training seeds (not over episodes)."""
-        return len(self.training_seeds) > 1
-
 
 @dataclass(frozen=True)
 class TrainingCost:

@@ -329,7 +329,7 @@ def chain_csv(chain: Sequence[Comparison]) -> str:
     """One row per consecutive pair of the ordering: later minus earlier (see `chain_view`)."""
     rows = []
     for cmp in chain:
-        every = next(r for r in cmp.rows if r.group == "all")
+        every = cmp.overall
         rows.append(
             (
                 cmp.b,

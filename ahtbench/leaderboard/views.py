@@ -360,7 +360,7 @@ def chain_view(chain: Sequence[Comparison], paper: PaperTable | None = None) -> 
         headers += ("proxy human, mean over training seeds: difference ± SE",)
     rows = []
     for cmp in chain:
-        every = next(r for r in cmp.rows if r.group == "all")
+        every = cmp.overall
         verdict = chain_verdict(every.normalized)
         row = (
             Cell(f"{cmp.b} < {cmp.a}"),
