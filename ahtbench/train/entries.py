@@ -79,15 +79,20 @@ BUDGETS = MappingProxyType(
         # five best responses) in about 20 min on 2 cores: 40 and 128 updates of 64 x 128 steps.
         "standard": Budget("standard", sp_steps=40 * 64 * 128, br_steps=128 * 64 * 128),
         # Trained to convergence: JaxMARL's IPPO-FF budget (5M env steps, shaping annealed over
-        # the first half) reaches the self-play thresholds on four layouts. On counter_circuit
-        # it scores 0 (the shaping is gone before the first delivery); there the shaping lasts
-        # the whole run, which is 8M steps: train-visible seeds 0-3 then score 138-160 with
-        # themselves, where 6M steps plateaued at 114 (README: Reference entries).
+        # the first half) reaches the self-play thresholds on cramped_room and
+        # asymmetric_advantages, and on forced_coordination for most seeds (no change searched
+        # did better). On counter_circuit it scores 0 (the shaping is gone before the first
+        # delivery); there the shaping lasts the whole run, which is 8M steps: train-visible
+        # seeds 0-3 then score 138-160 with themselves, where 6M steps plateaued at 114. On
+        # coordination_ring half the entropy bonus had the most train-visible seeds at the
+        # threshold of the 5M recipes searched (3 of 8, the defaults 2). README: Reference
+        # entries.
         "full": Budget(
             "full",
             sp_steps=5_000_000,
             br_steps=10_000_000,
             layouts=(
+                ("coordination_ring", Recipe(5_000_000, 10_000_000, (("ent_coef", 0.005),))),
                 (
                     "counter_circuit",
                     Recipe(8_000_000, 10_000_000, (("shaped_reward_fraction", 1.0),)),
