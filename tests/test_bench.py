@@ -171,8 +171,7 @@ def test_bench_train_plays_each_agent_with_itself_as_train_reference_does(tmp_pa
     """A recipe search with bench train measures what the population would get: the same seeds,
     the same self-play games."""
     from ahtbench.cli import main
-    from ahtbench.train import entries
-    from ahtbench.train import reference as ref
+    from ahtbench.train import entries, population
 
     smoke = entries.BUDGETS["smoke"]
     out = tmp_path / "train.json"
@@ -180,8 +179,9 @@ def test_bench_train_plays_each_agent_with_itself_as_train_reference_does(tmp_pa
     args += ["--games", str(smoke.games), "--rollout-steps", str(smoke.rollout_steps)]
     assert main([*args, "--members", "2", "--json", str(out)]) == 0
     got = json.loads(out.read_text())["self_play_returns"]
-    ref.train_self_play("cramped_room", [0, 1], smoke, tmp_path / "population")
-    want = {str(s): ref.measure_self_play(tmp_path / "population" / f"sp-s{s}.pt") for s in (0, 1)}
+    population.train_self_play("cramped_room", [0, 1], smoke, tmp_path / "population")
+    trained = tmp_path / "population"
+    want = {str(s): population.measure_self_play(trained / f"sp-s{s}.pt") for s in (0, 1)}
     assert got == want
 
 

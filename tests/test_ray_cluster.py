@@ -148,7 +148,7 @@ class _Interrupted(Exception):
 def _interrupted_population_run(out: Path, group: list[int], after_update: int) -> None:
     """What a driver killed mid-run leaves: the resume file of a smoke population group,
     where `train-reference` keeps it, saved after `after_update` updates."""
-    from ahtbench.train import reference
+    from ahtbench.train import runs
     from ahtbench.train.entries import BUDGETS
     from ahtbench.train.ppo import train
 
@@ -156,12 +156,12 @@ def _interrupted_population_run(out: Path, group: list[int], after_update: int) 
         if row["update"] == after_update:
             raise _Interrupted
 
-    resume = reference.work_dir(out) / f"population-{reference._short_hash(group)}.resume.pt"
+    resume = runs.work_dir(out) / f"population-{runs.short_hash(group)}.resume.pt"
     with pytest.raises(_Interrupted):
         train(
-            reference._config("cramped_room", BUDGETS["smoke"], "sp_steps"),
+            runs.run_config("cramped_room", BUDGETS["smoke"], "sp_steps"),
             members=len(group),
-            gammas=[reference._gamma_of(s) for s in group],
+            gammas=[runs.gamma_of(s) for s in group],
             seeds=group,
             resume_file=resume,
             save_every_s=0.0,
@@ -224,7 +224,7 @@ def test_a_training_task_lost_with_its_node_resumes_on_the_other_node(
     import torch
 
     from ahtbench.hashing import sha256_file
-    from ahtbench.train import reference
+    from ahtbench.train import runs
     from ahtbench.train.entries import Budget
     from ahtbench.train.reference import train_reference
 
@@ -251,7 +251,7 @@ def test_a_training_task_lost_with_its_node_resumes_on_the_other_node(
 
     out = tmp_path / "ray"
     names = [f"{key}.resume.pt" for key in ("br-hspeed", "br-hgamma")]
-    driver_dir = reference.work_dir(out / "cramped_room")  # where the driver keeps them
+    driver_dir = runs.work_dir(out / "cramped_room")  # where the driver keeps them
     killed = threading.Event()
 
     def both_running_with_a_resume_file_at_the_driver() -> bool:

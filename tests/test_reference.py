@@ -9,7 +9,7 @@ from ahtbench import nets
 from ahtbench.errors import UserError
 from ahtbench.partners import HeldOutPartnerError, PartnerRegistry, spec_from_dict
 from ahtbench.rollout import play
-from ahtbench.train import entries
+from ahtbench.train import entries, population, runs
 from ahtbench.train import plan as train_plan
 from ahtbench.train import reference as ref
 
@@ -63,7 +63,7 @@ def test_best_response_training_seeds_are_distinct_ppo_seeds_over_one_population
 
 def test_resume_state_lives_outside_the_output_folder(smoke, monkeypatch):
     out, _ = smoke
-    assert ref.work_dir(out).is_relative_to(ref.cache_dir())
+    assert runs.work_dir(out).is_relative_to(runs.cache_dir())
     assert not list(out.rglob("*.resume.pt*"))
 
 
@@ -76,13 +76,13 @@ def test_paper_hspeed_entry_is_p1_and_p0_and_the_five_speed_variant_has_its_own_
 
 def test_full_budget_changes_the_counter_circuit_recipe_only():
     full = entries.BUDGETS["full"]
-    sp = ref._config("counter_circuit", full, "sp_steps")
+    sp = runs.run_config("counter_circuit", full, "sp_steps")
     assert (
         sp.shaped_reward_fraction == 1.0 and sp.env_steps == full.recipe("counter_circuit").sp_steps
     )
     br = ref.best_response_config("counter_circuit", entries.ENTRIES["br8"], full, 2)
     assert br.shaped_reward_fraction == 1.0 and br.seed == 3
-    plain = ref._config("cramped_room", full, "sp_steps")
+    plain = runs.run_config("cramped_room", full, "sp_steps")
     assert plain.shaped_reward_fraction == 0.5 and plain.env_steps == 5_000_000
 
 
@@ -91,7 +91,7 @@ def test_recipe_changes_are_written_into_the_manifest(tmp_path):
 
     recipe = entries.Recipe(SMOKE.sp_steps, SMOKE.br_steps, (("ent_coef", 0.05),))
     budget = replace(SMOKE, name="smoke-entropy", layouts=(("cramped_room", recipe),))
-    ref.train_self_play("cramped_room", [3], budget, tmp_path)
+    population.train_self_play("cramped_room", [3], budget, tmp_path)
     manifest = nets.read_manifest(tmp_path / "sp-s3.pt")
     assert manifest.extra["recipe_changes"] == {"ent_coef": 0.05}
     assert manifest.extra["config"]["ent_coef"] == 0.05
@@ -118,8 +118,8 @@ def test_finished_population_agents_are_restored_from_the_cache(smoke, tmp_path,
     def no_training(*args, **kwargs):
         raise AssertionError("trained again instead of restoring from the cache")
 
-    monkeypatch.setattr(ref, "train", no_training)
-    ref.train_self_play("cramped_room", list(range(8)), SMOKE, tmp_path)
+    monkeypatch.setattr(population, "train", no_training)
+    population.train_self_play("cramped_room", list(range(8)), SMOKE, tmp_path)
     assert nets.read_manifest(tmp_path / "sp-s0.pt").sha256 == first.sha256
 
 
@@ -187,7 +187,7 @@ def test_best_responses_name_their_partners(smoke):
     out, _ = smoke
     manifest = nets.read_manifest(out / "cramped_room" / "br-hgamma.pt")
     assert manifest.extra["partners"] == [
-        ref.sp_partner_id(s, "cramped_room") for s in entries.LOW_GAMMA_SEEDS
+        population.sp_partner_id(s, "cramped_room") for s in entries.LOW_GAMMA_SEEDS
     ]
 
 
@@ -217,7 +217,7 @@ def test_best_response_refuses_a_held_out_partner(tmp_path):
     registry.register(
         spec_from_dict(
             {
-                "id": ref.sp_partner_id(0, "cramped_room"),
+                "id": population.sp_partner_id(0, "cramped_room"),
                 "category": "self-play",
                 "split": "held-out",
                 "layout": "cramped_room",
@@ -237,7 +237,7 @@ def test_best_response_refuses_a_held_out_partner(tmp_path):
 
 def test_training_populations_refuse_reserved_held_out_seeds(tmp_path):
     with pytest.raises(UserError, match="reserved"):
-        ref.train_self_play(
+        population.train_self_play(
             "cramped_room", [0, entries.HELD_OUT_SP_SEEDS[0]], entries.BUDGETS["smoke"], tmp_path
         )
 
@@ -254,8 +254,8 @@ def test_unknown_entry_lists_the_entries(tmp_path):
 
 def test_self_play_index_round_trips(tmp_path):
     path = tmp_path / "index.json"
-    ref.write_index({"a/cramped_room-v1": {"id": "a/cramped_room-v1"}}, path)
-    assert ref.read_index(path) == {"a/cramped_room-v1": {"id": "a/cramped_room-v1"}}
+    population.write_index({"a/cramped_room-v1": {"id": "a/cramped_room-v1"}}, path)
+    assert population.read_index(path) == {"a/cramped_room-v1": {"id": "a/cramped_room-v1"}}
     assert json.loads(path.read_text())[0]["id"] == "a/cramped_room-v1"
 
 
@@ -277,22 +277,22 @@ def test_workers_train_layouts_in_parallel_and_register_their_held_out_partners(
     per_layout = len(entries.TRAINING_SEEDS)
     assert [r["layout"] for r in rows] == [lay for lay in layouts for _ in range(per_layout)]
     assert seen == set(layouts)
-    held = ref.read_index(index)
+    held = population.read_index(index)
     for layout in layouts:
         assert (tmp_path / "out" / layout / "sp.pt").is_file()
         for seed in entries.HELD_OUT_SP_SEEDS:
-            assert held[ref.sp_partner_id(seed, layout)]["split"] == "held-out"
+            assert held[population.sp_partner_id(seed, layout)]["split"] == "held-out"
 
 
 def test_every_self_play_agent_records_its_return_with_itself(smoke):
     out, _ = smoke
     for path in (out / "cramped_room" / "population").glob("sp-s*.pt"):
         extra = nets.read_manifest(path).extra
-        assert extra["self_play_eval"]["games"] == ref.SELF_PLAY_EVAL_GAMES
+        assert extra["self_play_eval"]["games"] == population.SELF_PLAY_EVAL_GAMES
         assert extra["self_play_return"] >= 0
     sp = nets.read_manifest(out / "cramped_room" / "sp.pt").extra
-    population = nets.read_manifest(out / "cramped_room" / "population" / "sp-s0.pt").extra
-    assert sp["self_play_return"] == population["self_play_return"]
+    agent = nets.read_manifest(out / "cramped_room" / "population" / "sp-s0.pt").extra
+    assert sp["self_play_return"] == agent["self_play_return"]
 
 
 def test_measured_self_play_return_is_kept_and_the_weights_untouched(smoke, tmp_path):
@@ -301,7 +301,7 @@ def test_measured_self_play_return_is_kept_and_the_weights_untouched(smoke, tmp_
         source = out / "cramped_room" / "population" / f"sp-s1{suffix}"
         (tmp_path / f"a{suffix}").write_bytes(source.read_bytes())
     before = nets.read_manifest(tmp_path / "a.pt")
-    assert ref.measure_self_play(tmp_path / "a.pt") == before.extra["self_play_return"]
+    assert population.measure_self_play(tmp_path / "a.pt") == before.extra["self_play_return"]
     assert nets.read_manifest(tmp_path / "a.pt").sha256 == before.sha256
 
 
@@ -311,9 +311,9 @@ def test_train_partners_self_play_trains_and_registers_the_held_out_seeds(tmp_pa
     argv = ["train-partners", "self-play", "--layouts", "cramped_room", "--budget", "smoke"]
     argv += ["--out", str(tmp_path), "--threads", "1"]
     assert cli.main(argv) == 0
-    index = ref.read_index(tmp_path / "self-play.json")
+    index = population.read_index(tmp_path / "self-play.json")
     assert sorted(index) == [
-        ref.sp_partner_id(s, "cramped_room") for s in entries.HELD_OUT_SP_SEEDS
+        population.sp_partner_id(s, "cramped_room") for s in entries.HELD_OUT_SP_SEEDS
     ]
     for spec in index.values():
         manifest = nets.read_manifest(Path(spec["asset"]))

@@ -10,7 +10,7 @@ assumed). A best response gets its partners' checkpoints through the object stor
 
 Resume state survives the loss of a node: a task sends every resume file that `ppo.train`
 writes to a relay actor on the driver's node, and the driver keeps it where the local command
-keeps it (`reference.work_dir`). When Ray retries a task whose node died, the new attempt
+keeps it (`runs.work_dir`). When Ray retries a task whose node died, the new attempt
 starts from the relay's latest copy; a rerun after the driver itself died starts from the files
 the driver kept. Progress rows travel through the same relay.
 """
@@ -144,17 +144,17 @@ def train_group_task(
     """A Ray task: train one self-play population group; returns its checkpoint files."""
     import torch
 
-    from ahtbench.train import reference
+    from ahtbench.train import population, runs
 
     torch.set_num_threads(threads)
     scratch = Path(tempfile.mkdtemp(prefix="ahtbench-population-"))
     try:
         out = scratch / "population"
-        name = f"population-{reference._short_hash(seeds)}.resume.pt"  # as train_self_play's
-        resume_file = reference.work_dir(out) / name
+        name = f"population-{runs.short_hash(seeds)}.resume.pt"  # as train_self_play's
+        resume_file = runs.work_dir(out) / name
         _start_from_relay(relay, key, resume_file)
         total = budget.recipe(layout).sp_steps * len(seeds)
-        reference.train_self_play(
+        population.train_self_play(
             layout,
             list(seeds),
             budget,
@@ -166,7 +166,7 @@ def train_group_task(
         return _files_of(out, [f"sp-s{s}" for s in seeds])
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
-        shutil.rmtree(reference.work_dir(scratch / "population"), ignore_errors=True)
+        shutil.rmtree(runs.work_dir(scratch / "population"), ignore_errors=True)
 
 
 def train_best_response_task(
@@ -186,7 +186,7 @@ def train_best_response_task(
     import torch
 
     from ahtbench.partners import PartnerRegistry, spec_from_dict
-    from ahtbench.train import reference
+    from ahtbench.train import population, reference, runs
     from ahtbench.train.entries import ENTRIES
 
     torch.set_num_threads(threads)
@@ -199,12 +199,12 @@ def train_best_response_task(
             for suffix in (".json", ".pt"):
                 (pop / f"sp-s{s}{suffix}").write_bytes(population[f"sp-s{s}{suffix}"])
         # All partners are present, so this only reads their manifests into specs.
-        specs = reference.train_self_play(layout, list(entry.partner_seeds), budget, pop)
+        specs = population.train_self_play(layout, list(entry.partner_seeds), budget, pop)
         registry = PartnerRegistry()
         for d in specs.values():
             registry.register(spec_from_dict(d))
         path = scratch / entry.checkpoint_name(training_seed)
-        resume_file = reference.work_dir(path.parent) / path.with_suffix(".resume.pt").name
+        resume_file = runs.work_dir(path.parent) / path.with_suffix(".resume.pt").name
         _start_from_relay(relay, key, resume_file)
         total = budget.recipe(layout).br_steps
         reference.train_best_response(
@@ -220,7 +220,7 @@ def train_best_response_task(
         return _files_of(scratch, [path.stem])
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
-        shutil.rmtree(reference.work_dir(scratch), ignore_errors=True)
+        shutil.rmtree(runs.work_dir(scratch), ignore_errors=True)
 
 
 def _write_checkpoints(files: dict[str, bytes], folder: Path) -> None:
@@ -247,7 +247,7 @@ def train_reference_on_ray(
 ) -> list[dict]:
     """`reference.train_reference` with its runs as Ray tasks of `threads` CPUs each (see the
     module docstring); same arguments, same files, same summary rows."""
-    from ahtbench.train import reference
+    from ahtbench.train import population, reference, runs
     from ahtbench.train.entries import ENTRIES, HELD_OUT_SP_SEEDS
     from ahtbench.train.plan import seed_span
 
@@ -257,8 +257,8 @@ def train_reference_on_ray(
     groups: dict[str, list[_Run]] = {layout: [] for layout in layouts}
     held_groups: list[_Run] = []
     for layout in layouts:
-        config = reference._config(layout, budget, "sp_steps")
-        populations = [(reference.population_seeds(entries, training_seeds), False)]
+        config = runs.run_config(layout, budget, "sp_steps")
+        populations = [(population.population_seeds(entries, training_seeds), False)]
         if held_out_dir is not None:
             populations.append((list(HELD_OUT_SP_SEEDS), True))
         for seeds, held in populations:
@@ -266,22 +266,22 @@ def train_reference_on_ray(
             missing = [
                 s
                 for s in seeds
-                if not reference._trained_with(
-                    folder / f"sp-s{s}.pt", reference._member_config(config, s)
+                if not runs.trained_with(
+                    folder / f"sp-s{s}.pt", population.member_config(config, s)
                 )
             ]
-            for group in reference._groups(missing):
-                cached = reference._population_cache(config, group)
-                if all(reference._is_complete(cached / f"sp-s{s}.pt") for s in group):
-                    reference.train_self_play(layout, group, budget, folder, held_out=held)
+            for group in population.population_groups(missing):
+                cached = population.population_cache(config, group)
+                if all(runs.is_complete(cached / f"sp-s{s}.pt") for s in group):
+                    population.train_self_play(layout, group, budget, folder, held_out=held)
                     continue  # restored from this machine's cache, as the local command does
                 what = "held-out self-play" if held else "self-play"
                 run = _Run(
                     key=f"{layout}: {what} seeds {seed_span(group)}",
                     layout=layout,
                     target=folder,
-                    resume_file=reference.work_dir(folder)
-                    / f"population-{reference._short_hash(group)}.resume.pt",
+                    resume_file=runs.work_dir(folder)
+                    / f"population-{runs.short_hash(group)}.resume.pt",
                     seeds=tuple(group),
                     held_out=held,
                 )
@@ -321,19 +321,19 @@ def train_reference_on_ray(
 
         def submit_best_responses(layout: str) -> None:
             out = out_root / layout
-            population = backend.share(
+            shipped = backend.share(
                 _files_of(
                     out / "population",
-                    [f"sp-s{s}" for s in reference.population_seeds(entries, training_seeds)],
+                    [f"sp-s{s}" for s in population.population_seeds(entries, training_seeds)],
                 )
             )
             for entry in entries:
                 for k in training_seeds:
                     path = out / entry.checkpoint_name(k)
-                    if reference._entry_done(path, layout, entry, budget, k, out / "population"):
+                    if reference.entry_done(path, layout, entry, budget, k, out / "population"):
                         continue
                     if not entry.is_best_response:
-                        reference._copy_self_play_entry(
+                        reference.copy_self_play_entry(
                             out / "population" / f"sp-s{k}.pt", path, entry, k
                         )
                         continue
@@ -342,7 +342,7 @@ def train_reference_on_ray(
                         key=f"{layout}: {label}",
                         layout=layout,
                         target=path,
-                        resume_file=reference.work_dir(path.parent)
+                        resume_file=runs.work_dir(path.parent)
                         / path.with_suffix(".resume.pt").name,
                     )
                     known[run.key] = run
@@ -356,7 +356,7 @@ def train_reference_on_ray(
                         k,
                         threads,
                         save_every_s,
-                        population,
+                        shipped,
                         relay,
                         run.key,
                         f"{layout}: {label}",
@@ -378,8 +378,8 @@ def train_reference_on_ray(
                 files = future.result()  # a failed run fails the command; finished ones stay
                 if run.seeds:
                     _write_checkpoints(files, run.target)
-                    config = reference._config(run.layout, budget, "sp_steps")
-                    cached = reference._population_cache(config, list(run.seeds))
+                    config = runs.run_config(run.layout, budget, "sp_steps")
+                    cached = population.population_cache(config, list(run.seeds))
                     _write_checkpoints(files, cached)  # as the local command keeps them
                 else:
                     _write_checkpoints(files, run.target.parent)
@@ -392,12 +392,12 @@ def train_reference_on_ray(
     if held_out_dir is not None:
         held = {}
         for layout in layouts:  # every agent is in place: this only reads their manifests
-            held |= reference.train_self_play(
+            held |= population.train_self_play(
                 layout, HELD_OUT_SP_SEEDS, budget, held_out_dir / layout, held_out=True
             )
-        reference.write_index({**reference.read_index(index_path), **held}, index_path)
+        population.write_index({**population.read_index(index_path), **held}, index_path)
     return [
-        _summary_row(reference, layout, entry, k, out_root / layout / entry.checkpoint_name(k))
+        _summary_row(layout, entry, k, out_root / layout / entry.checkpoint_name(k))
         for layout in layouts
         for entry in entries
         for k in training_seeds
@@ -427,8 +427,9 @@ def _relay_to_driver(drained, known: dict[str, _Run], progress) -> None:
             progress(task, total, row)
 
 
-def _summary_row(reference, layout: str, entry, k: int, path: Path) -> dict:
+def _summary_row(layout: str, entry, k: int, path: Path) -> dict:
     from ahtbench import nets
+    from ahtbench.train import runs
 
     manifest = nets.read_manifest(path)
     return {
@@ -436,7 +437,7 @@ def _summary_row(reference, layout: str, entry, k: int, path: Path) -> dict:
         "entry": entry.key,
         "label": entry.label,
         "training_seed": k,
-        "path": reference._relative(path),
+        "path": runs.relative_path(path),
         "env_steps": manifest.steps,
         "wall_time_s": manifest.extra.get("wall_time_s"),
     }

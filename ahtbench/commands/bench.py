@@ -206,8 +206,12 @@ def run_train(args: argparse.Namespace) -> int:
     from ahtbench.nets import PolicyAgent
     from ahtbench.overcooked import engine
     from ahtbench.train import kernels
+    from ahtbench.train.population import (
+        SELF_PLAY_EVAL_GAMES,
+        SELF_PLAY_EVAL_SEED,
+        self_play_return,
+    )
     from ahtbench.train.ppo import PPOConfig, train
-    from ahtbench.train.reference import SELF_PLAY_EVAL_GAMES, SELF_PLAY_EVAL_SEED, self_play_return
 
     shape = {
         name: getattr(args, name) if getattr(args, name) is not None else getattr(PPOConfig, name)

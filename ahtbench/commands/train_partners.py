@@ -130,7 +130,7 @@ def run_self_play(args: argparse.Namespace) -> int:
     from ahtbench.commands.train_reference import training_progress
     from ahtbench.partners import SELF_PLAY_INDEX
     from ahtbench.train.entries import BUDGETS
-    from ahtbench.train.reference import train_held_out_partners
+    from ahtbench.train.population import train_held_out_partners
 
     if args.threads < 1:
         raise UserError("--threads must be at least 1")

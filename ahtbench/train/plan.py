@@ -7,14 +7,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from ahtbench.train.entries import ENTRIES, HELD_OUT_SP_SEEDS, TRAINING_SEEDS, Budget
-from ahtbench.train.reference import (
-    _config,
-    _entry_done,
-    _groups,
-    _member_config,
-    _trained_with,
-    population_seeds,
-)
+from ahtbench.train.population import member_config, population_groups, population_seeds
+from ahtbench.train.reference import entry_done
+from ahtbench.train.runs import run_config, trained_with
 
 # Training rates on the 2-core reference machine with --threads 2, for `plan`'s estimates:
 # populations from `ahtbench bench train --members 8 --threads 2 --steps 81920` (58.1k env
@@ -38,7 +33,7 @@ def plan(
     rows = []
     for layout in layouts:
         recipe = budget.recipe(layout)
-        config = _config(layout, budget, "sp_steps")
+        config = run_config(layout, budget, "sp_steps")
         out = out_root / layout
         entries = [ENTRIES[k] for k in entry_keys]
         populations = [("self-play", population_seeds(entries, training_seeds), out / "population")]
@@ -47,9 +42,9 @@ def plan(
                 ("held-out self-play", list(HELD_OUT_SP_SEEDS), held_out_dir / layout)
             )
         for what, seeds, folder in populations:
-            for group in _groups(seeds):
+            for group in population_groups(seeds):
                 done = all(
-                    _trained_with(folder / f"sp-s{s}.pt", _member_config(config, s)) for s in group
+                    trained_with(folder / f"sp-s{s}.pt", member_config(config, s)) for s in group
                 )
                 steps = recipe.sp_steps * len(group)
                 rows.append(
@@ -64,7 +59,7 @@ def plan(
         for entry in entries:
             for k in training_seeds:
                 path = out / entry.checkpoint_name(k)
-                done = _entry_done(path, layout, entry, budget, k, out / "population")
+                done = entry_done(path, layout, entry, budget, k, out / "population")
                 if not entry.is_best_response:
                     rows.append(_plan_row(layout, f"{entry.label} seed {k} (copy)", 0, done, 1))
                     continue
