@@ -40,7 +40,7 @@ if TYPE_CHECKING:
     import pandas
 
 # Bump whenever a spec is added, removed or changed; tests pin the registry's fingerprint to it.
-PARTNER_SET_VERSION = "2"
+PARTNER_SET_VERSION = "3"
 
 _ID = re.compile(r"^(?P<family>[a-z0-9][a-z0-9.\-]*)/(?P<layout>[a-z0-9_]+)-v(?P<version>[0-9]+)$")
 _SHA256 = re.compile(r"^[0-9a-f]{64}$")

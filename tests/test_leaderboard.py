@@ -1174,6 +1174,7 @@ README_BLOCKS = {
         "--layouts",
         "asymmetric_advantages",
     ],
+    "ordering-table-coordination": ["--compare", *PAPER_ORDERING, "--layouts", "coordination_ring"],
 }
 
 

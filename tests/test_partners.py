@@ -32,6 +32,8 @@ FINGERPRINTS = {
     "1": "756976801f8c639f5bc7af61bd29e0ce616dce2040ab185331195fff0ec43368",
     # 2: + the held-out self-play partners (PPO, seeds 1000 and 1001) of every layout
     "2": "2f8e73ec15809669c98c7f9a4b57c9d307cfb868a1e462dd1959d2d3c9b07266",
+    # 3: the held-out self-play partners retrained at the full budget (each layout's recipe)
+    "3": "dfdef5557062ad31ff1ad10d66e5779165a83b9fe82da98da6309c033237a27f",
 }
 
 ALL_IDS = list(PARTNERS)
