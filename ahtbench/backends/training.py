@@ -176,7 +176,7 @@ def train_best_response_task(
     training_seed: int,
     threads: int,
     save_every_s: float,
-    population: dict[str, bytes],
+    population_files: dict[str, bytes],
     relay,
     key: str,
     label: str,
@@ -197,7 +197,7 @@ def train_best_response_task(
         pop.mkdir()
         for s in entry.partner_seeds:
             for suffix in (".json", ".pt"):
-                (pop / f"sp-s{s}{suffix}").write_bytes(population[f"sp-s{s}{suffix}"])
+                (pop / f"sp-s{s}{suffix}").write_bytes(population_files[f"sp-s{s}{suffix}"])
         # All partners are present, so this only reads their manifests into specs.
         specs = population.train_self_play(layout, list(entry.partner_seeds), budget, pop)
         registry = PartnerRegistry()
