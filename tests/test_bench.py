@@ -179,8 +179,8 @@ def test_bench_train_plays_each_agent_with_itself_as_train_reference_does(tmp_pa
     args += ["--games", str(smoke.games), "--rollout-steps", str(smoke.rollout_steps)]
     assert main([*args, "--members", "2", "--json", str(out)]) == 0
     got = json.loads(out.read_text())["self_play_returns"]
-    population.train_self_play("cramped_room", [0, 1], smoke, tmp_path / "population")
     trained = tmp_path / "population"
+    population.train_self_play("cramped_room", [0, 1], smoke, trained)
     want = {str(s): population.measure_self_play(trained / f"sp-s{s}.pt") for s in (0, 1)}
     assert got == want
 

@@ -148,7 +148,7 @@ class _Interrupted(Exception):
 def _interrupted_population_run(out: Path, group: list[int], after_update: int) -> None:
     """What a driver killed mid-run leaves: the resume file of a smoke population group,
     where `train-reference` keeps it, saved after `after_update` updates."""
-    from ahtbench.train import runs
+    from ahtbench.train import population, runs
     from ahtbench.train.entries import BUDGETS
     from ahtbench.train.ppo import train
 
@@ -156,7 +156,7 @@ def _interrupted_population_run(out: Path, group: list[int], after_update: int) 
         if row["update"] == after_update:
             raise _Interrupted
 
-    resume = runs.work_dir(out) / f"population-{runs.short_hash(group)}.resume.pt"
+    resume = population.group_resume_file(out, group)
     with pytest.raises(_Interrupted):
         train(
             runs.run_config("cramped_room", BUDGETS["smoke"], "sp_steps"),

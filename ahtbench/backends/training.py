@@ -150,8 +150,7 @@ def train_group_task(
     scratch = Path(tempfile.mkdtemp(prefix="ahtbench-population-"))
     try:
         out = scratch / "population"
-        name = f"population-{runs.short_hash(seeds)}.resume.pt"  # as train_self_play's
-        resume_file = runs.work_dir(out) / name
+        resume_file = population.group_resume_file(out, seeds)
         _start_from_relay(relay, key, resume_file)
         total = budget.recipe(layout).sp_steps * len(seeds)
         population.train_self_play(
@@ -204,7 +203,7 @@ def train_best_response_task(
         for d in specs.values():
             registry.register(spec_from_dict(d))
         path = scratch / entry.checkpoint_name(training_seed)
-        resume_file = runs.work_dir(path.parent) / path.with_suffix(".resume.pt").name
+        resume_file = runs.checkpoint_resume_file(path)
         _start_from_relay(relay, key, resume_file)
         total = budget.recipe(layout).br_steps
         reference.train_best_response(
@@ -280,8 +279,7 @@ def train_reference_on_ray(
                     key=f"{layout}: {what} seeds {seed_span(group)}",
                     layout=layout,
                     target=folder,
-                    resume_file=runs.work_dir(folder)
-                    / f"population-{runs.short_hash(group)}.resume.pt",
+                    resume_file=population.group_resume_file(folder, group),
                     seeds=tuple(group),
                     held_out=held,
                 )
@@ -342,8 +340,7 @@ def train_reference_on_ray(
                         key=f"{layout}: {label}",
                         layout=layout,
                         target=path,
-                        resume_file=runs.work_dir(path.parent)
-                        / path.with_suffix(".resume.pt").name,
+                        resume_file=runs.checkpoint_resume_file(path),
                     )
                     known[run.key] = run
                     if run.resume_file.is_file():

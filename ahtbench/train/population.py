@@ -102,6 +102,12 @@ def population_groups(seeds: Sequence[int]) -> list[list[int]]:
     return [list(seeds[i : i + POPULATION_GROUP]) for i in range(0, len(seeds), POPULATION_GROUP)]
 
 
+def group_resume_file(out_dir: Path, group: Sequence[int]) -> Path:
+    """Where the run training population `group` into `out_dir` keeps its resume state: named
+    by the agents it trains, so a resume never mixes two populations."""
+    return work_dir(out_dir) / f"population-{short_hash(group)}.resume.pt"
+
+
 def train_self_play(
     layout: str,
     seeds: Sequence[int],
@@ -147,8 +153,7 @@ def train_self_play(
             gammas=[gamma_of(s) for s in group],
             seeds=group,
             on_update=report,
-            # Named by the agents it trains, so a resume never mixes two populations.
-            resume_file=work_dir(out_dir) / f"population-{short_hash(group)}.resume.pt",
+            resume_file=group_resume_file(out_dir, group),
             save_every_s=save_every_s,
         )
         seconds = time.perf_counter() - start

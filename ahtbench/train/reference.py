@@ -37,13 +37,13 @@ from ahtbench.train.population import (
 from ahtbench.train.ppo import PartnerPool, PPOConfig, save_curve, train
 from ahtbench.train.runs import (
     bind_progress,
+    checkpoint_resume_file,
     read_curve,
     recipe_extra,
     relative_path,
     run_config,
     save_run,
     trained_with,
-    work_dir,
 )
 
 
@@ -86,7 +86,7 @@ def train_best_response(
         config,
         partners=pool,
         on_update=progress,
-        resume_file=work_dir(path.parent) / path.with_suffix(".resume.pt").name,
+        resume_file=checkpoint_resume_file(path),
         save_every_s=save_every_s,
     )
     return save_run(

@@ -91,6 +91,11 @@ def work_dir(out_dir: Path) -> Path:
     return cache_dir() / "train-reference" / short_hash([str(Path(out_dir).resolve())])
 
 
+def checkpoint_resume_file(path: Path) -> Path:
+    """Where the run that writes checkpoint `path` keeps its resume state."""
+    return work_dir(path.parent) / path.with_suffix(".resume.pt").name
+
+
 def run_config(layout: str, budget: Budget, steps_of: str, **changes) -> PPOConfig:
     """The PPO config of one run under `budget` on `layout`: its recipe's steps and changes."""
     recipe = budget.recipe(layout)
