@@ -71,7 +71,7 @@ def test_paper_hspeed_entry_is_p1_and_p0_and_the_five_speed_variant_has_its_own_
     paper, five = entries.ENTRIES["br-hspeed"], entries.ENTRIES["br-hspeed5"]
     assert paper.label == "BR(H_speed)" and paper.speeds == (1.0, 0.0)
     assert five.label == "BR(H_speed, 5 speeds)" and five.speeds == (0.0, 0.25, 0.5, 0.75, 1.0)
-    assert paper.partner_seeds == five.partner_seeds == (0,)
+    assert paper.partners == five.partners == ("sp-s0",)
 
 
 def test_full_budget_changes_the_counter_circuit_recipe_only():
@@ -243,7 +243,7 @@ def test_training_populations_refuse_reserved_held_out_seeds(tmp_path):
 
 
 def test_training_seeds_and_held_out_seeds_are_disjoint():
-    used = {s for e in entries.ENTRIES.values() for s in e.partner_seeds} | {0}
+    used = {s for e in entries.ENTRIES.values() for s in e.self_play_seeds} | {0}
     assert not used & set(entries.HELD_OUT_SP_SEEDS)
 
 
@@ -287,6 +287,8 @@ def test_workers_train_layouts_in_parallel_and_register_their_held_out_partners(
 def test_every_self_play_agent_records_its_return_with_itself(smoke):
     out, _ = smoke
     for path in (out / "cramped_room" / "population").glob("sp-s*.pt"):
+        if "-" in path.stem.removeprefix("sp-s"):
+            continue  # a snapshot checkpoint (sp-s0-half): a point of the agent's training
         extra = nets.read_manifest(path).extra
         assert extra["self_play_eval"]["games"] == population.SELF_PLAY_EVAL_GAMES
         assert extra["self_play_return"] >= 0
@@ -351,3 +353,103 @@ def test_a_resumed_agents_wall_time_counts_the_attempt_it_resumed(tmp_path):
         last_row = list(csv.DictReader(f))[-1]
     assert manifest.extra["wall_time_s"] >= 1.0
     assert manifest.extra["wall_time_s"] == pytest.approx(float(last_row["seconds"]), abs=0.1)
+
+
+# --- entries as lists of partners: PPO_BC, FCP -------------------------------------------------
+
+
+def test_an_entry_of_non_self_play_partners_trains_reproducibly(tmp_path):
+    """PPO_BC names the train-split BC human, no population agent: two runs, one sha256."""
+    entry = entries.ENTRIES["ppo-bc"]
+    assert entry.self_play_seeds == () and entry.partners == ("bc-train",)
+    registry = ref.training_registry({})
+    first, second = (  # one file name: torch.save writes the name into the archive
+        ref.train_best_response("cramped_room", entry, SMOKE, tmp_path / n / "bc.pt", registry)
+        for n in ("a", "b")
+    )
+    assert first.sha256 == second.sha256
+    assert first.extra["partners"] == ["bc-train/cramped_room-v1"]
+
+
+def test_a_bc_partner_acts_from_observations_and_reproduces_with_resume(tmp_path):
+    """The BC partner's random state and anti-stuck history are part of the resume state: a run
+    stopped after its first save continues to the checkpoint an unbroken run writes."""
+    from ahtbench.train import ppo
+
+    entry = entries.ENTRIES["ppo-bc"]
+    config = ref.best_response_config("cramped_room", entry, SMOKE, 0)
+    registry = ref.training_registry({})
+
+    def pool():
+        ids = entry.partner_ids("cramped_room")
+        return ppo.PartnerPool([registry.load_for_training(i) for i in ids], "cramped_room")
+
+    whole = ppo.train(config, partners=pool())
+    resume = tmp_path / "run.resume.pt"
+
+    class Stop(Exception):
+        pass
+
+    def stop_after_first(row):
+        if resume.is_file():
+            raise Stop
+
+    with pytest.raises(Stop):
+        ppo.train(
+            config, partners=pool(), resume_file=resume, save_every_s=0, on_update=stop_after_first
+        )
+    resumed = ppo.train(config, partners=pool(), resume_file=resume)
+    import torch
+
+    for a, b in zip(whole.net.parameters(), resumed.net.parameters(), strict=True):
+        assert torch.equal(a, b)
+
+
+def test_fcp_takes_the_checkpoint_nearest_half_of_the_final_return():
+    nan = float("nan")
+    curve = [(0, nan), (10, 0.0), (20, 40.0), (30, 90.0), (40, 130.0), (50, 200.0)]
+    # half of 200 is 100: 90 (update 30) is nearer than 130
+    assert population.half_return_update(curve) == 30
+    assert population.snapshot_choice(curve) == {"init": 0, "half": 30}
+    # a tie goes to the earlier checkpoint; NaN never counts
+    assert population.half_return_update([(0, nan), (5, 40.0), (9, 60.0), (12, 100.0)]) == 5
+    # no finished episode at all (a smoke run): the snapshot nearest half of the updates
+    assert population.half_return_update([(0, nan), (1, nan), (2, nan), (3, nan), (4, nan)]) == 2
+
+
+def test_population_agents_keep_their_fcp_checkpoints_and_register_them(smoke):
+    out, _ = smoke
+    folder = out / "cramped_room" / "population"
+    manifest = nets.read_manifest(folder / "sp-s0.pt")
+    kept = manifest.extra["snapshots"]
+    updates = [x["update"] for x in kept]  # evenly spaced, the start and the end included
+    config = runs.run_config("cramped_room", SMOKE, "sp_steps")
+    assert updates == sorted(set(updates)) and updates[0] == 0 and updates[-1] == config.updates
+    assert kept[-1]["env_steps"] == manifest.steps
+    for tag in entries.SNAPSHOT_TAGS:
+        snap = nets.read_manifest(population.snapshot_path(folder, 0, tag))
+        (chosen,) = [x for x in kept if tag in x["tags"]]
+        assert snap.sha256 == chosen["sha256"] and snap.steps == chosen["env_steps"]
+    specs = population.train_self_play("cramped_room", [0], SMOKE, folder)
+    assert {"sp-s0-init/cramped_room-v1", "sp-s0-half/cramped_room-v1"} <= set(specs)
+    assert all(specs[i]["split"] == "train-visible" for i in specs)
+
+
+def test_fcp_trains_against_24_partners_at_three_points_of_eight_seeds(tmp_path):
+    fcp = entries.ENTRIES["fcp"]
+    assert fcp.label == "FCP(8)" and len(fcp.partners) == 24
+    assert fcp.self_play_seeds == tuple(range(8))
+    assert fcp.partners[:3] == ("sp-s0-init", "sp-s0-half", "sp-s0")
+    rows = ref.train_reference(["cramped_room"], ["fcp"], SMOKE, tmp_path, training_seeds=[0])
+    manifest = nets.read_manifest(tmp_path / "cramped_room" / "fcp.pt")
+    assert manifest.extra["partners"] == fcp.partner_ids("cramped_room")
+    assert rows[0]["label"] == "FCP(8)"
+
+
+@pytest.mark.parametrize("partner", ["human-proxy", "sp-s1000", "chef-slowed-0.5", "no-such"])
+def test_a_held_out_partner_in_an_entry_is_refused_with_one_line(partner, tmp_path):
+    entry = entries.Entry("mine", "Mine", (partner,))
+    with pytest.raises(UserError) as err:
+        ref.check_partners(entry, "cramped_room")
+    assert "\n" not in str(err.value) and partner in str(err.value)
+    assert "held" in str(err.value) or "unknown" in str(err.value)

@@ -125,7 +125,16 @@ def _files_of(folder: Path, stems: Sequence[str]) -> dict[str, bytes]:
         f"{stem}{suffix}": (folder / f"{stem}{suffix}").read_bytes()
         for stem in stems
         for suffix in CHECKPOINT_SUFFIXES
+        if suffix != ".csv" or (folder / f"{stem}{suffix}").is_file()  # snapshots have none
     }
+
+
+def population_stems(seeds: Sequence[int], held_out: bool) -> list[str]:
+    """The checkpoints a population group leaves: each agent and, unless held out, its
+    snapshot checkpoints (`population.SNAPSHOT_TAGS`)."""
+    from ahtbench.train.entries import SNAPSHOT_TAGS, self_play_partners
+
+    return list(self_play_partners(seeds, ("",) if held_out else ("", *SNAPSHOT_TAGS)))
 
 
 def train_group_task(
@@ -161,7 +170,7 @@ def train_group_task(
             progress=_relay_reporter(relay, key, resume_file, key, total),
             save_every_s=save_every_s,
         )
-        return _files_of(out, [f"sp-s{s}" for s in seeds])
+        return _files_of(out, population_stems(seeds, held_out))
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
         shutil.rmtree(runs.work_dir(scratch / "population"), ignore_errors=True)
@@ -184,7 +193,6 @@ def train_best_response_task(
     `resume` (None: from the start); returns its checkpoint files."""
     import torch
 
-    from ahtbench.partners import PartnerRegistry, spec_from_dict
     from ahtbench.train import population, reference, runs
     from ahtbench.train.entries import ENTRIES
 
@@ -194,14 +202,11 @@ def train_best_response_task(
     try:
         pop = scratch / "population"
         pop.mkdir()
-        for s in entry.partner_seeds:
-            for suffix in (".json", ".pt"):
-                (pop / f"sp-s{s}{suffix}").write_bytes(population_files[f"sp-s{s}{suffix}"])
+        for name, data in population_files.items():
+            (pop / name).write_bytes(data)
         # All partners are present, so this only reads their manifests into specs.
-        specs = population.train_self_play(layout, list(entry.partner_seeds), budget, pop)
-        registry = PartnerRegistry()
-        for d in specs.values():
-            registry.register(spec_from_dict(d))
+        specs = population.train_self_play(layout, list(entry.self_play_seeds), budget, pop)
+        registry = reference.training_registry(specs)
         path = scratch / entry.checkpoint_name(training_seed)
         resume_file = runs.checkpoint_resume_file(path)
         _restore(resume, resume_file)
@@ -262,16 +267,10 @@ def train_reference_on_ray(
             populations.append((list(HELD_OUT_SP_SEEDS), True))
         for seeds, held in populations:
             folder = (held_out_dir / layout) if held else (out_root / layout / "population")
-            missing = [
-                s
-                for s in seeds
-                if not runs.trained_with(
-                    folder / f"sp-s{s}.pt", population.member_config(config, s)
-                )
-            ]
+            missing = [s for s in seeds if not population.agent_done(folder, config, s, held)]
             for group in population.population_groups(missing):
                 cached = population.population_cache(config, group)
-                if all(runs.is_complete(cached / f"sp-s{s}.pt") for s in group):
+                if all(population.agent_done(cached, config, s) for s in group):
                     population.train_self_play(layout, group, budget, folder, held_out=held)
                     continue  # restored from this machine's cache, as the local command does
                 what = "held-out self-play" if held else "self-play"
@@ -361,7 +360,9 @@ def train_reference_on_ray(
             out = out_root / layout
             for entry in entries:
                 for k in training_seeds:
-                    needs = set(entry.partner_seeds) or {k}  # SP of seed k is agent k
+                    needs = set(entry.self_play_seeds)
+                    if not entry.is_best_response:
+                        needs = {k}  # SP of seed k is agent k
                     if (layout, entry.key, k) in placed or not needs <= trained[layout]:
                         continue
                     placed.add((layout, entry.key, k))
@@ -375,7 +376,10 @@ def train_reference_on_ray(
                         continue
                     if (layout, entry.key) not in shipped:
                         shipped[layout, entry.key] = backend.share(
-                            _files_of(out / "population", [f"sp-s{s}" for s in entry.partner_seeds])
+                            _files_of(
+                                out / "population",
+                                population_stems(entry.self_play_seeds, held_out=False),
+                            )
                         )
                     label = entry.label if k == 0 else f"{entry.label} seed {k}"
                     run = _Run(

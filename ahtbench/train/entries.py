@@ -5,6 +5,8 @@ See `ahtbench.train.reference` for how each entry is trained.
 
 from __future__ import annotations
 
+import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
 
@@ -103,19 +105,54 @@ BUDGETS = MappingProxyType(
 )
 
 
+# Population checkpoints kept besides each self-play agent's final weights (`train.population`):
+# its initial random policy and the training checkpoint whose self-play return is nearest half
+# of its final one, registered as train-visible partners `sp-s<seed>-<tag>/<layout>-v1`.
+SNAPSHOT_TAGS = ("init", "half")
+_SELF_PLAY_NAME = re.compile(r"^sp-s(?P<seed>[0-9]+)(?:-(?P<tag>[a-z]+))?$")
+
+
+def self_play_partners(seeds, tags: Sequence[str] = ()) -> tuple[str, ...]:
+    """Partner names of self-play agents `seeds`: the final agent, or each seed at `tags`
+    (SNAPSHOT_TAGS, or "" for the final agent) in that order."""
+    tags = tuple(tags) or ("",)
+    return tuple(f"sp-s{s}" + (f"-{t}" if t else "") for s in seeds for t in tags)
+
+
+def self_play_seed(name: str) -> int | None:
+    """The population seed of a self-play partner name (`sp-s3`, `sp-s3-half`), else None."""
+    match = _SELF_PLAY_NAME.match(name)
+    return int(match["seed"]) if match else None
+
+
+def partner_id(name: str, layout: str) -> str:
+    """The registry id of partner `name` on `layout` (every training partner is version 1)."""
+    return f"{name}/{layout}-v1"
+
+
 @dataclass(frozen=True)
 class Entry:
-    """A reference entry: a best response to these train-visible self-play seeds (none: it is
-    the self-play agent of the training seed), acting at these speeds."""
+    """A reference entry: a best response to these train-visible partners (names without the
+    layout, e.g. `sp-s3`, `sp-s3-half`, `bc-train`; none: it is the self-play agent of the
+    training seed), each acting at these speeds."""
 
     key: str
     label: str
-    partner_seeds: tuple[int, ...] = ()
+    partners: tuple[str, ...] = ()
     speeds: tuple[float, ...] = (1.0,)
 
     @property
     def is_best_response(self) -> bool:
-        return bool(self.partner_seeds)
+        return bool(self.partners)
+
+    @property
+    def self_play_seeds(self) -> tuple[int, ...]:
+        """The population seeds its partners come from (sorted, each once)."""
+        seeds = {self_play_seed(n) for n in self.partners}
+        return tuple(sorted(s for s in seeds if s is not None))
+
+    def partner_ids(self, layout: str) -> list[str]:
+        return [partner_id(n, layout) for n in self.partners]
 
     def checkpoint_name(self, training_seed: int) -> str:
         """`<key>.pt` for training seed 0 (the one the leaderboard ranks), else
@@ -135,11 +172,19 @@ class Entry:
 ENTRIES = MappingProxyType(
     {
         "sp": Entry("sp", "SP"),
-        "br8": Entry("br8", "BR(8)", tuple(range(8))),
-        "br16": Entry("br16", "BR(16)", tuple(range(16))),
-        "br32": Entry("br32", "BR(32)", tuple(range(32))),
-        "br-hspeed": Entry("br-hspeed", "BR(H_speed)", (0,), PAPER_SPEEDS),
-        "br-hspeed5": Entry("br-hspeed5", "BR(H_speed, 5 speeds)", (0,), FIVE_SPEEDS),
-        "br-hgamma": Entry("br-hgamma", "BR(H_gamma)", LOW_GAMMA_SEEDS),
+        "br8": Entry("br8", "BR(8)", self_play_partners(range(8))),
+        "br16": Entry("br16", "BR(16)", self_play_partners(range(16))),
+        "br32": Entry("br32", "BR(32)", self_play_partners(range(32))),
+        "br-hspeed": Entry("br-hspeed", "BR(H_speed)", self_play_partners([0]), PAPER_SPEEDS),
+        "br-hspeed5": Entry(
+            "br-hspeed5", "BR(H_speed, 5 speeds)", self_play_partners([0]), FIVE_SPEEDS
+        ),
+        "br-hgamma": Entry("br-hgamma", "BR(H_gamma)", self_play_partners(LOW_GAMMA_SEEDS)),
+        # Carroll et al. (2019): a best response to the behaviour-cloned human of the train
+        # split, played as the held-out proxy human is (stochastic, with the anti-stuck rule).
+        "ppo-bc": Entry("ppo-bc", "PPO_BC", ("bc-train",)),
+        # Strouse et al. (2021), Fictitious Co-Play: a best response to train-visible self-play
+        # seeds 0-7, each at its initial policy, its half-return checkpoint and its final one.
+        "fcp": Entry("fcp", "FCP(8)", self_play_partners(range(8), (*SNAPSHOT_TAGS, ""))),
     }
 )

@@ -7,9 +7,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from ahtbench.train.entries import ENTRIES, HELD_OUT_SP_SEEDS, TRAINING_SEEDS, Budget
-from ahtbench.train.population import member_config, population_groups, population_seeds
+from ahtbench.train.population import agent_done, population_groups, population_seeds
 from ahtbench.train.reference import entry_done
-from ahtbench.train.runs import run_config, trained_with
+from ahtbench.train.runs import run_config
 
 # Training rates on the 2-core reference machine with --threads 2, for `plan`'s estimates:
 # populations from `ahtbench bench train --members 8 --threads 2 --steps 81920` (58.1k env
@@ -43,9 +43,8 @@ def plan(
             )
         for what, seeds, folder in populations:
             for group in population_groups(seeds):
-                done = all(
-                    trained_with(folder / f"sp-s{s}.pt", member_config(config, s)) for s in group
-                )
+                held = what != "self-play"
+                done = all(agent_done(folder, config, s, held) for s in group)
                 steps = recipe.sp_steps * len(group)
                 rows.append(
                     _plan_row(

@@ -12,6 +12,7 @@ measured once and written into its manifest (`self_play_return`).
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -20,8 +21,14 @@ from ahtbench import nets
 from ahtbench.errors import UserError
 from ahtbench.native import cache_dir
 from ahtbench.partners import REPO_ROOT, SELF_PLAY_INDEX
-from ahtbench.train.entries import HELD_OUT_SP_SEEDS, Budget, Entry
-from ahtbench.train.ppo import PPOConfig, config_dict, train
+from ahtbench.train.entries import (
+    HELD_OUT_SP_SEEDS,
+    SNAPSHOT_TAGS,
+    Budget,
+    Entry,
+    self_play_partners,
+)
+from ahtbench.train.ppo import PPOConfig, Snapshot, config_dict, train
 from ahtbench.train.runs import (
     bind_progress,
     copy_checkpoint,
@@ -41,6 +48,52 @@ def sp_partner_id(seed: int, layout: str) -> str:
     return f"sp-s{seed}/{layout}-v1"
 
 
+# Every population agent keeps its weights at this many evenly spaced points of its training
+# and the start (21 in all), in this machine's cache; from them its `SNAPSHOT_TAGS` checkpoints
+# are chosen and saved beside it (`sp-s<seed>-init.pt`, `sp-s<seed>-half.pt`), so an entry such
+# as FCP can train with any population seed at those points without retraining it.
+POPULATION_SNAPSHOTS = 20
+
+
+def half_return_update(snapshots: Sequence[tuple[int, float]]) -> int:
+    """The update of the snapshot whose self-play return is nearest half of the final one.
+
+    Args:
+        snapshots: (update, return) pairs in update order, the last the final agent; a return
+            is NaN while no episode has finished, and then never counts. A run too short to
+            finish an episode (a smoke budget) has no final return: then the snapshot nearest
+            half of its updates is taken.
+
+    Returns:
+        the update chosen (the earliest on a tie).
+    """
+    final = snapshots[-1][1]
+    if math.isnan(final):
+        middle = snapshots[-1][0] / 2
+        return min((abs(u - middle), u) for u, _ in snapshots)[1]
+    known = [(abs(r - final / 2), u) for u, r in snapshots if not math.isnan(r)]
+    return min(known)[1]
+
+
+def snapshot_choice(snapshots: Sequence[tuple[int, float]]) -> dict[str, int]:
+    """The update kept for each of SNAPSHOT_TAGS: `init`, the initial policy (update 0);
+    `half`, `half_return_update`."""
+    return {"init": snapshots[0][0], "half": half_return_update(snapshots)}
+
+
+def snapshot_path(folder: Path, seed: int, tag: str) -> Path:
+    (name,) = self_play_partners([seed], [tag])
+    return folder / f"{name}.pt"
+
+
+def agent_done(folder: Path, config: PPOConfig, seed: int, held_out: bool = False) -> bool:
+    """Whether population agent `seed` in `folder` is trained with `config` (its own discount)
+    and, unless held out, its snapshot checkpoints are there too."""
+    if not trained_with(folder / f"sp-s{seed}.pt", member_config(config, seed)):
+        return False
+    return held_out or all(is_complete(snapshot_path(folder, seed, t)) for t in SNAPSHOT_TAGS)
+
+
 # Self-play agents train in batched groups of at most this many: on 2 cores the rate is about
 # that of one batch of all of them (58.1k env steps/s in all at 8 members, 60.5k at 35:
 # `ahtbench bench train --members K --threads 2`), with a fraction of the memory, and each
@@ -51,7 +104,9 @@ POPULATION_GROUP = 8
 def population_cache(config: PPOConfig, group: Sequence[int]) -> Path:
     """Where finished agents of one population group are kept beside `out_dir` (their weights
     are not in the repository): keyed by everything that decides their training."""
-    key = short_hash([config_dict(config), list(group), [gamma_of(s) for s in group]])
+    key = short_hash(
+        [config_dict(config), list(group), [gamma_of(s) for s in group], POPULATION_SNAPSHOTS]
+    )
     return cache_dir() / "train-reference" / "population" / config.layout / key
 
 
@@ -133,12 +188,12 @@ def train_self_play(
     paths = {s: out_dir / f"sp-s{s}.pt" for s in seeds}
     config = run_config(layout, budget, "sp_steps")
     done = 0  # env steps of the agents trained so far in this call, for `progress`
-    missing = [s for s in seeds if not trained_with(paths[s], member_config(config, s))]
+    missing = [s for s in seeds if not agent_done(out_dir, config, s, held_out)]
     for group in population_groups(missing):
         cached = population_cache(config, group)
-        if all(is_complete(cached / f"sp-s{s}.pt") for s in group):
+        if all(agent_done(cached, config, s) for s in group):
             for s in group:
-                copy_checkpoint(cached / f"sp-s{s}.pt", paths[s])
+                _copy_agent(cached, out_dir, s, held_out)
             continue
 
         def report(row, group=group, done=done):
@@ -153,9 +208,11 @@ def train_self_play(
             on_update=report,
             resume_file=group_resume_file(out_dir, group),
             save_every_s=save_every_s,
+            snapshots=POPULATION_SNAPSHOTS,
         )
         done += result.env_steps * len(group)
         for i, s in enumerate(group):
+            kept = _save_snapshots(cached, layout, member_config(config, s), s, i, result)
             save_run(
                 cached / f"sp-s{s}.pt",
                 result.net.member(i),
@@ -165,9 +222,9 @@ def train_self_play(
                 result.env_steps,
                 result.seconds / len(group),  # with the attempts it resumed, as in the curve
                 result.curve,
-                {"population": group, **recipe_extra(layout, budget)},
+                {"population": group, **recipe_extra(layout, budget), "snapshots": kept},
             )
-            copy_checkpoint(cached / f"sp-s{s}.pt", paths[s])
+            _copy_agent(cached, out_dir, s, held_out)
     specs = {}
     for s in seeds:
         measure_self_play(paths[s])
@@ -183,7 +240,74 @@ def train_self_play(
             "sha256": manifest.sha256,
             "description": f"PPO self-play, seed {s}, gamma {gamma_of(s)}, {budget.name} budget",
         }
+        if held_out:
+            continue
+        for tag in SNAPSHOT_TAGS:
+            path = snapshot_path(out_dir, s, tag)
+            snap = nets.read_manifest(path)
+            (name,) = self_play_partners([s], [tag])
+            specs[f"{name}/{layout}-v1"] = {
+                "id": f"{name}/{layout}-v1",
+                "category": "self-play",
+                "split": "train-visible",
+                "layout": layout,
+                "factory": "ahtbench.train.reference:policy_partner",
+                "params": {"checkpoint": relative_path(path)},
+                "asset": relative_path(path),
+                "sha256": snap.sha256,
+                "description": (
+                    f"PPO self-play seed {s} at update {snap.extra['snapshot']['update']} "
+                    f"({tag}), {budget.name} budget"
+                ),
+            }
     return specs
+
+
+def _save_snapshots(
+    folder: Path, layout: str, config: PPOConfig, seed: int, member: int, result
+) -> list[dict]:
+    """Save member `member`'s snapshots into `folder/snapshots/` and its SNAPSHOT_TAGS
+    checkpoints beside it; returns the snapshot list its manifest records."""
+    snaps: list[Snapshot] = result.snapshots
+    choice = snapshot_choice([(x.update, x.returns[member]) for x in snaps])
+    kept = []
+    for x in snaps:
+        model = nets.ActorCritic(result.net.config)
+        model.load_state_dict(x.weights[member])
+        ret = None if math.isnan(x.returns[member]) else round(x.returns[member], 2)
+        extra = {
+            "config": config_dict(config),
+            "snapshot": {"update": x.update, "self_play_training_return": ret},
+        }
+        name = f"sp-s{seed}-u{x.update}.pt"
+        manifest = nets.save_policy(
+            folder / "snapshots" / name,
+            model,
+            layout=layout,
+            seed=seed,
+            steps=x.env_steps,
+            trainer="ppo",
+            extra=extra,
+        )
+        tags = [t for t, u in choice.items() if u == x.update]
+        for tag in tags:
+            copy_checkpoint(folder / "snapshots" / name, snapshot_path(folder, seed, tag))
+        kept.append(
+            {
+                "update": x.update,
+                "env_steps": x.env_steps,
+                "self_play_training_return": ret,
+                "sha256": manifest.sha256,
+                "tags": tags,
+            }
+        )
+    return kept
+
+
+def _copy_agent(source: Path, target: Path, seed: int, held_out: bool) -> None:
+    for tag in () if held_out else SNAPSHOT_TAGS:
+        copy_checkpoint(snapshot_path(source, seed, tag), snapshot_path(target, seed, tag))
+    copy_checkpoint(source / f"sp-s{seed}.pt", target / f"sp-s{seed}.pt")
 
 
 def read_index(path: Path = SELF_PLAY_INDEX) -> dict[str, dict]:
@@ -232,5 +356,5 @@ def population_seeds(entries: Sequence[Entry], training_seeds: Sequence[int]) ->
     """The self-play seeds that `entries` need: their partners, and SP's training seeds."""
     needed = set()
     for e in entries:
-        needed |= set(e.partner_seeds) if e.is_best_response else set(training_seeds)
+        needed |= set(e.self_play_seeds) if e.is_best_response else set(training_seeds)
     return sorted(needed)

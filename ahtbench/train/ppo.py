@@ -29,6 +29,7 @@ import copy
 import csv
 import dataclasses
 import json
+import pickle
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -47,6 +48,7 @@ from ahtbench.overcooked import engine
 from ahtbench.overcooked.engine import Action
 from ahtbench.overcooked.layouts import get_layout
 from ahtbench.overcooked.observe import cell_codes, encoding_table, observation_shape
+from ahtbench.rollout import validate_actions
 from ahtbench.train import kernels
 
 URGENCY = 25  # the urgency channel of the observation
@@ -545,7 +547,10 @@ class PartnerPool:
     """Frozen partners for best-response training, each game played with one of them.
 
     Args:
-        members: the partners' networks (M).
+        members: the partners (M): networks of our trainers (`nets.ActorCritic`, or a
+            `nets.PolicyAgent` around one), run batched in one `PopulationNet`, or any other
+            agent (`ahtbench.Agent`: reset(n_games, seed), act(obs)), e.g. a behaviour-cloned
+            human, which plays its games from their observations as it does when evaluated.
         layout: the layout they play.
         speeds: (S,) probabilities of acting (else STAY), one drawn per game and episode; [1.0]
             for plain partners, e.g. [0, 0.25, 0.5, 0.75, 1] for the speed prior H_speed.
@@ -554,17 +559,27 @@ class PartnerPool:
 
     def __init__(
         self,
-        members: Sequence[nets.ActorCritic],
+        members: Sequence,
         layout,
         speeds: Sequence[float] = (1.0,),
         names: Sequence[str] = (),
     ) -> None:
         layout = get_layout(layout)
-        self.net = PopulationNet.from_members(members, engine.rules(layout).initial_cells).eval()
-        with torch.no_grad():
-            self.pre = self.net.precompute()
+        self.layout = layout
+        self.k = len(members)
+        nets_of = [m.model if isinstance(m, nets.PolicyAgent) else m for m in members]
+        self.policy_index = [j for j, m in enumerate(nets_of) if isinstance(m, nets.ActorCritic)]
+        self.agent_index = [j for j in range(self.k) if j not in self.policy_index]
+        self.agents = [members[j] for j in self.agent_index]
+        self.net = None
+        if self.policy_index:
+            policies = [nets_of[j] for j in self.policy_index]
+            base = engine.rules(layout).initial_cells
+            self.net = PopulationNet.from_members(policies, base).eval()
+            with torch.no_grad():
+                self.pre = self.net.precompute()
         self.speeds = np.asarray(speeds, np.float64)
-        self.names = tuple(names)
+        self.names = tuple(names) or tuple(f"member {j}" for j in range(self.k))
 
     @classmethod
     def from_checkpoints(cls, paths: Sequence[str | Path], speeds: Sequence[float] = (1.0,)):
@@ -574,6 +589,31 @@ class PartnerPool:
             raise ValueError(f"partners must share one layout; got {sorted(layouts)}")
         return cls([m for m, _ in loaded], layouts.pop(), speeds, [str(p) for p in paths])
 
+    def reset_agents(self, n_games: int, rng: np.random.Generator) -> None:
+        """A new episode for the agent members, each over the games it plays (seeds from `rng`;
+        nothing is drawn when every member is a network, so such runs are unchanged)."""
+        for agent in self.agents:
+            agent.reset(n_games // self.k, int(rng.integers(2**31)))
+
+    def agent_state(self) -> bytes | None:
+        """The agent members as they are now (their random generators and histories), for a
+        run's resume state."""
+        return pickle.dumps(self.agents) if self.agents else None
+
+    def restore_agents(self, state: bytes | None) -> None:
+        if state is not None:
+            self.agents = pickle.loads(state)
+
+
+class Snapshot(NamedTuple):
+    """Every member's weights after `update` updates (0: the initial policy), with each one's
+    mean self-play return over the episodes it last finished (NaN before the first)."""
+
+    update: int
+    env_steps: int
+    returns: list[float]
+    weights: list[dict]
+
 
 @dataclass(frozen=True)
 class TrainResult:
@@ -581,6 +621,7 @@ class TrainResult:
     env_steps: int
     seconds: float
     curve: list[dict]
+    snapshots: list[Snapshot] = dataclasses.field(default_factory=list)
 
     @property
     def env_steps_per_s(self) -> float:
@@ -604,6 +645,7 @@ def train(
     on_update: Callable[[dict], None] | None = None,
     resume_file: str | Path | None = None,
     save_every_s: float = 60.0,
+    snapshots: int = 0,
 ) -> TrainResult:
     """Train `members` agents by self-play, or one agent as best response to `partners`.
 
@@ -619,6 +661,9 @@ def train(
         resume_file: where to keep the run's whole state (weights, optimizer, random generators,
             games in progress) every `save_every_s` seconds; a run that finds this file resumes
             from it and continues exactly as if never stopped. The file is removed at the end.
+        snapshots: N > 0 keeps every member's weights at N + 1 evenly spaced updates, the
+            initial policy and the final one included, each with its mean self-play return over
+            the episodes last finished (`TrainResult.snapshots`; self-play only).
     """
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the update runs one thread per core itself, see _minibatch_grads
@@ -645,13 +690,24 @@ def train(
                 save_every_s,
                 threads,
                 pool,
+                snapshots,
             )
     finally:
         torch.set_num_threads(threads)
 
 
 def _train(
-    config, members, gammas, seeds, partners, on_update, resume_file, save_every_s, threads, pool
+    config,
+    members,
+    gammas,
+    seeds,
+    partners,
+    on_update,
+    resume_file,
+    save_every_s,
+    threads,
+    pool,
+    snapshots,
 ) -> TrainResult:
     torch.manual_seed(config.seed)
     gen = torch.Generator().manual_seed(config.seed)
@@ -669,8 +725,17 @@ def _train(
     shards = [net] + [net.grad_shard() for _ in range(threads - 1)]
 
     g = config.games
-    if partners is not None and g % partners.net.k:
-        raise ValueError(f"games ({g}) must be a multiple of the partners ({partners.net.k})")
+    if partners is not None and g % partners.k:
+        raise ValueError(f"games ({g}) must be a multiple of the partners ({partners.k})")
+    if snapshots and partners is not None:
+        raise ValueError("snapshots are kept of self-play runs only")
+    snapshot_at = (
+        {round(i * config.updates / snapshots) for i in range(snapshots + 1)}
+        if snapshots
+        else set()
+    )
+    kept: list[Snapshot] = []
+    member_return = np.full(k, np.nan)  # each member's mean over its last finished episodes
     n_games = k * g  # self-play: agent i plays games [i*g, (i+1)*g) in both seats
     per_agent = 2 * g if partners is None else g  # samples per agent per step
     d = layout.n_cells  # inputs are cell codes, see PopulationNet
@@ -688,6 +753,8 @@ def _train(
     learner_seat = rng.integers(0, 2, n_games)
     partner_speed = rng.choice(partners.speeds, n_games) if partners is not None else None
     partner_games = rng.permutation(n_games) if partners is not None else None
+    if partners is not None:
+        partners.reset_agents(n_games, rng)
     episode_return = np.zeros(n_games)
     curve: list[dict] = []
     env_steps = 0
@@ -697,7 +764,8 @@ def _train(
         "seeds": seeds,
         "gammas": gamma.tolist(),
         "partners": list(partners.names) if partners is not None else None,
-        "state_format": 2,  # what the file holds (2: _Adam's state)
+        "state_format": 3,  # what the file holds (2: _Adam's state; 3: snapshots, partners)
+        "snapshots": snapshots,
     }
     resume_file = Path(resume_file) if resume_file is not None else None
     if resume_file is not None and resume_file.is_file():
@@ -717,6 +785,9 @@ def _train(
             saved["env_steps"],
         )
         first_update, elapsed_before = saved["update"], saved["seconds"]
+        kept, member_return = saved["snapshots"], saved["member_return"]
+        if partners is not None:
+            partners.restore_agents(saved["partner_agents"])
     start = time.perf_counter() - elapsed_before
     last_save = time.perf_counter()
 
@@ -725,7 +796,13 @@ def _train(
             return obs.reshape(2, k, g, d).transpose(1, 0, 2, 3).reshape(k, 2 * g, d)
         return obs[learner_seat, games].reshape(1, g, d)
 
+    def keep_snapshot(update: int) -> None:
+        if update in snapshot_at and not any(s.update == update for s in kept):
+            weights = [copy.deepcopy(net.member(i).state_dict()) for i in range(k)]
+            kept.append(Snapshot(update, env_steps, member_return.tolist(), weights))
+
     for update in range(first_update, config.updates):
+        keep_snapshot(update)
         progress = update / config.updates
         lr = config.lr * (1.0 - progress)
         shaped_weight = max(0.0, 1.0 - progress / config.shaped_reward_fraction)
@@ -761,12 +838,15 @@ def _train(
                 done_buf[t] = bool(done[0])
             if done[0]:  # every game ends at step 400 together
                 finished.extend(episode_return.tolist())
+                if partners is None:
+                    member_return = episode_return.reshape(k, g).mean(1)
                 episode_return[:] = 0
                 state = engine.reset(layout, n_games, rng)
                 learner_seat = rng.integers(0, 2, n_games)
                 if partners is not None:
                     partner_speed = rng.choice(partners.speeds, n_games)
                     partner_games = rng.permutation(n_games)
+                    partners.reset_agents(n_games, rng)
             obs = cell_codes(state)
             env_steps += g  # per agent
         with torch.no_grad():
@@ -819,15 +899,23 @@ def _train(
                     "episode_return": episode_return,
                     "curve": curve,
                     "env_steps": env_steps,
+                    "snapshots": kept,
+                    "member_return": member_return,
+                    "partner_agents": partners.agent_state() if partners is not None else None,
                 },
             )
             last_save = time.perf_counter()
         if on_update:
             on_update(row)
+    keep_snapshot(config.updates)
     if resume_file is not None:
         resume_file.unlink(missing_ok=True)
     return TrainResult(
-        net=net, env_steps=env_steps, seconds=time.perf_counter() - start, curve=curve
+        net=net,
+        env_steps=env_steps,
+        seconds=time.perf_counter() - start,
+        curve=curve,
+        snapshots=sorted(kept, key=lambda s: s.update) if snapshots else [],
     )
 
 
@@ -885,23 +973,31 @@ def _atomic_save(path: Path, obj) -> None:
 
 def _partner_actions(
     pool: PartnerPool,
-    obs: np.ndarray,
+    codes: np.ndarray,
     partner_games: np.ndarray,
     speed: np.ndarray,
     gen: torch.Generator,
 ) -> np.ndarray:
-    """Actions of the partner in every game.
+    """Actions of the partner in every game, from the partner seat's (G, H*W) cell codes.
 
     `partner_games` is a permutation of the G games, drawn anew every episode: member j of the
     M partners plays games partner_games[j * G/M : (j + 1) * G/M], so each game's partner is
     drawn at random from the pool and each member plays the same number of games (one batch).
     """
-    m = pool.net.k
-    x = torch.from_numpy(np.ascontiguousarray(obs[partner_games]).reshape(m, len(obs) // m, -1))
-    with torch.no_grad():
-        a = np.empty(len(obs), np.int64)
-        a[partner_games] = pool.net.act(x, gen, pool.pre)[0].reshape(-1).numpy()
-    acts = torch.rand(len(obs), generator=gen).numpy() < speed
+    m, per = pool.k, len(codes) // pool.k
+    games_of = partner_games.reshape(m, per)
+    a = np.empty(len(codes), np.int64)
+    if pool.net is not None:
+        played = games_of[pool.policy_index].reshape(-1)
+        x = torch.from_numpy(np.ascontiguousarray(codes[played]).reshape(pool.net.k, per, -1))
+        with torch.no_grad():
+            a[played] = pool.net.act(x, gen, pool.pre)[0].reshape(-1).numpy()
+    if pool.agents:
+        shape = (per, *observation_shape(pool.layout))
+        for j, agent in zip(pool.agent_index, pool.agents, strict=True):
+            obs = encoding_table()[codes[games_of[j]]].reshape(shape)
+            a[games_of[j]] = validate_actions(agent.act(obs), per, f"partner {pool.names[j]}")
+    acts = torch.rand(len(codes), generator=gen).numpy() < speed
     return np.where(acts, a, Action.STAY)
 
 
@@ -922,6 +1018,7 @@ __all__ = [
     "PPOConfig",
     "PartnerPool",
     "PopulationNet",
+    "Snapshot",
     "TrainResult",
     "config_dict",
     "save_curve",

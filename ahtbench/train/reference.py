@@ -9,6 +9,11 @@ fields, written into every manifest):
     br-hspeed5  BR(H_speed, 5 speeds): the same with p in FIVE_SPEEDS (our variant).
     br-hgamma   BR(H_gamma): best response to self-play agents trained with low discount factors
                 LOW_GAMMAS (the time-discounting prior the seed paper left for future work).
+    ppo-bc      PPO_BC (Carroll et al. 2019): best response to the train-split BC human.
+    fcp         FCP(8) (Strouse et al. 2021): best response to self-play seeds 0-7, each at its
+                initial policy, its half-return checkpoint and its final one (24 partners).
+An entry is a list of train-visible partner names (`Entry.partners`); the population agents among
+them are trained first, every other one must be registered train-visible (`check_partners`).
 Every entry is trained for each of TRAINING_SEEDS over the same population (`train.population`);
 training seed 0 is `<key>.pt`, the others `<key>-seed<k>.pt`. An interrupted command resumes
 (`train.runs`).
@@ -24,12 +29,25 @@ import torch
 from ahtbench import nets
 from ahtbench.backends import LOCAL, BackendChoice
 from ahtbench.errors import UserError
-from ahtbench.partners import REPO_ROOT, SELF_PLAY_INDEX, PartnerRegistry, spec_from_dict
-from ahtbench.train.entries import ENTRIES, HELD_OUT_SP_SEEDS, TRAINING_SEEDS, Budget, Entry
+from ahtbench.partners import (
+    REGISTRY,
+    REPO_ROOT,
+    SELF_PLAY_INDEX,
+    PartnerError,
+    PartnerRegistry,
+    spec_from_dict,
+)
+from ahtbench.train.entries import (
+    ENTRIES,
+    HELD_OUT_SP_SEEDS,
+    TRAINING_SEEDS,
+    Budget,
+    Entry,
+    self_play_seed,
+)
 from ahtbench.train.population import (
     population_seeds,
     read_index,
-    sp_partner_id,
     train_self_play,
     write_index,
 )
@@ -52,12 +70,52 @@ def policy_partner(layout: str, checkpoint: str) -> nets.PolicyAgent:
     return nets.PolicyAgent.from_checkpoint(path if path.is_absolute() else REPO_ROOT / path)
 
 
+def training_registry(population_specs: dict[str, dict]) -> PartnerRegistry:
+    """The registry best responses load their partners from: every registered partner, with
+    this run's population agents (`train_self_play`'s specs) in place of any of the same id."""
+    registry = PartnerRegistry()
+    for spec in REGISTRY.specs.values():
+        if spec.id not in population_specs:
+            registry.register(spec)
+    for d in population_specs.values():
+        registry.register(spec_from_dict(d))
+    return registry
+
+
+def check_partners(entry: Entry, layout: str) -> None:
+    """Refuse, before anything trains, an entry whose partner list names a held-out or unknown
+    partner (population agents are trained by the run, from train-visible seeds only).
+
+    Raises:
+        UserError: one line naming the partner.
+    """
+    for name, pid in zip(entry.partners, entry.partner_ids(layout), strict=True):
+        seed = self_play_seed(name)
+        if seed is not None:
+            if seed in HELD_OUT_SP_SEEDS:
+                raise UserError(
+                    f"entry {entry.key!r}: partner {pid!r} is a held-out self-play seed; "
+                    "training may use train-visible partners only"
+                )
+            continue
+        try:
+            spec = REGISTRY.get_spec(pid)
+        except PartnerError as err:
+            raise UserError(f"entry {entry.key!r}: {err}") from None
+        if spec.held_out:
+            raise UserError(
+                f"entry {entry.key!r}: partner {pid!r} is held out for evaluation and may not "
+                "be used in training; pick a train-visible one (`ahtbench partners list --split "
+                "train-visible`)"
+            )
+
+
 def best_response_config(
     layout: str, entry: Entry, budget: Budget, training_seed: int
 ) -> PPOConfig:
     """The PPO config of `entry`'s best response of `training_seed` (PPO seed 1 + k); games are
     a multiple of the partners, so that each plays an equal share."""
-    n = len(entry.partner_seeds)
+    n = len(entry.partners)
     games = max(budget.games, n) // n * n
     return run_config(layout, budget, "br_steps", games=games, seed=1 + training_seed)
 
@@ -75,10 +133,9 @@ def train_best_response(
     """Train one best-response entry against its partners, loaded by id through the training
     loader (which refuses held-out partners). Its PPO seed is 1 + `training_seed`; its resume
     state is saved every `save_every_s` seconds."""
-    ids = [sp_partner_id(s, layout) for s in entry.partner_seeds]
-    pool = PartnerPool(
-        [registry.load_for_training(i).model for i in ids], layout, entry.speeds, ids
-    )
+    ids = entry.partner_ids(layout)
+    partners = [registry.load_for_training(i) for i in ids]  # refuses held-out ids
+    pool = PartnerPool(partners, layout, entry.speeds, ids)
     config = best_response_config(layout, entry, budget, training_seed)
     result = train(
         config,
@@ -144,6 +201,9 @@ def train_reference(
     unknown = [k for k in entry_keys if k not in ENTRIES]
     if unknown:
         raise UserError(f"unknown entry {unknown[0]!r}: choose from {', '.join(ENTRIES)}")
+    for layout in layouts:
+        for key in entry_keys:
+            check_partners(ENTRIES[key], layout)
     if not training_seeds or set(training_seeds) - set(TRAINING_SEEDS):
         raise UserError(
             f"training seeds must be among {', '.join(map(str, TRAINING_SEEDS))}; "
@@ -235,9 +295,7 @@ def _train_layout(
         out / "population",
         progress=bind_progress(progress, task, recipe.sp_steps * len(seeds)),
     )
-    registry = PartnerRegistry()
-    for d in specs.values():
-        registry.register(spec_from_dict(d))
+    registry = training_registry(specs)
     for entry in entries:
         for k in training_seeds:
             path = out / entry.checkpoint_name(k)
@@ -289,7 +347,7 @@ def entry_done(
         return trained_with(
             path,
             best_response_config(layout, entry, budget, k),
-            partners=[sp_partner_id(s, layout) for s in entry.partner_seeds],
+            partners=entry.partner_ids(layout),
             speeds=list(entry.speeds),
         )
     try:  # SP: a copy of population agent k as it is now

@@ -119,6 +119,8 @@ def copy_checkpoint(source: Path, target: Path) -> None:
 
     target.parent.mkdir(parents=True, exist_ok=True)
     for suffix in (".json", ".csv", ".pt"):  # the weights last: a checkpoint counts once .pt is
+        if suffix == ".csv" and not source.with_suffix(suffix).is_file():
+            continue  # a snapshot has no learning curve of its own
         tmp = target.with_suffix(suffix + ".tmp")
         shutil.copyfile(source.with_suffix(suffix), tmp)
         tmp.replace(target.with_suffix(suffix))
