@@ -212,10 +212,45 @@ def test_train_reference_on_ray_writes_the_local_checkpoint_bytes_and_resumes(
         on_ray = train(tmp_path / "ray", loopback.ray)
     finally:
         torch.set_num_threads(threads)
-    assert len(local) == 11 + 3
+    assert len(local) == 11 * 3 + 3  # each population agent with its init and half checkpoints
     assert on_ray == local
     resumed = [update for task, update in rows if "100-102" in task]
     assert resumed and resumed[0] == 3, "the group went on from its resume file (update 3 of 4)"
+
+
+def test_ppo_bc_and_fcp_train_on_ray_to_the_local_bytes(loopback, tmp_path, monkeypatch):
+    """Entries of any train-visible partners: the BC human (registered, not shipped) and FCP's
+    population checkpoints at three points (shipped with the agents)."""
+    import torch
+
+    from ahtbench.hashing import sha256_file
+    from ahtbench.train.entries import BUDGETS
+    from ahtbench.train.reference import train_reference
+
+    def train(out: Path, backend: BackendChoice) -> dict[str, str]:
+        train_reference(
+            ["cramped_room"],
+            ["ppo-bc", "fcp"],
+            BUDGETS["smoke"],
+            out,
+            workers=1 if backend.is_local else 2,
+            threads=1,
+            training_seeds=[0],
+            backend=backend,
+        )
+        return {str(p.relative_to(out)): sha256_file(p) for p in sorted(out.rglob("*.pt"))}
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with monkeypatch.context() as local_env:
+            local_env.setenv("AHTBENCH_CACHE", str(tmp_path / "local-cache"))
+            local = train(tmp_path / "local", LOCAL)
+        on_ray = train(tmp_path / "ray", loopback.ray)
+    finally:
+        torch.set_num_threads(threads)
+    assert {"cramped_room/ppo-bc.pt", "cramped_room/fcp.pt"} <= set(local)
+    assert on_ray == local
 
 
 def test_resumed_training_tasks_never_run_more_at_once_than_the_cluster_has_cpus(

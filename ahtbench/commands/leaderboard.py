@@ -229,7 +229,29 @@ def _refresh(plan: lb.RefreshPlan, db: Path, args: argparse.Namespace, err: Cons
             )
         played = 2 * (len(evaluation.pairs) - evaluation.skipped)
         err.print(f"{run.label}: {played} runs played, {2 * evaluation.skipped} already stored")
+    _refresh_train_fit(plan, db, args, err)
     lb.compact(db)
+
+
+def _refresh_train_fit(plan: lb.RefreshPlan, db: Path, args: argparse.Namespace, err) -> None:
+    """Each entry's return with its own training partners, where their weights are here."""
+    from ahtbench.evaluate import train_fit
+    from ahtbench.overcooked.layouts import ALIASES, LAYOUTS
+
+    layouts = [ALIASES.get(x, x) for x in args.layouts] if args.layouts else list(LAYOUTS)
+    fits = train_fit.plan_train_fit(args.entries, layouts)
+    for fit in (f for f in fits if f.missing):
+        err.print(
+            f"train fit of {train_fit.train_fit_name(fit.entry, fit.training_seed)} on "
+            f"{fit.layout} skipped: {len(fit.missing)} training partners' weights are not on this "
+            f"machine (e.g. {fit.missing[0]}); ahtbench train-reference rebuilds them",
+            highlight=False,
+        )
+    kwargs = {"episodes": args.episodes} if args.episodes else {}
+    written = train_fit.evaluate_train_fit(
+        fits, db, args.entries, progress=lambda text: err.print(text, highlight=False), **kwargs
+    )
+    err.print(f"train fit: {written} runs played", highlight=False)
 
 
 def _emit_single(view, csv_text: str, formats, out_dir: Path | None, out, err) -> int:

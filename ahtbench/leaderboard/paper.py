@@ -38,6 +38,33 @@ PAPER_TABLE_1 = MappingProxyType(
     }
 )
 PAPER_LAYOUT = "cramped_room"
+# Carroll et al. (2019), as published: mean return of both seats over 5 seeds, 400-step
+# episodes, with *their* proxy human (BC on their test split; ours is trained anew, see
+# docs). Read from human_aware_rl's result pickles, cited per entry; not computed by ahtbench.
+CARROLL_PUBLISHED = MappingProxyType(
+    {
+        "sp": (
+            "human_aware_rl data/ppo_runs/ppo_sp_models_performance.pickle",
+            {
+                "cramped_room": 104.0,
+                "asymmetric_advantages": 70.3,
+                "coordination_ring": 69.8,
+                "forced_coordination": 30.6,
+                "counter_circuit": 31.5,
+            },
+        ),
+        "ppo-bc": (
+            "human_aware_rl data/ppo_runs/ppo_bc_models_performance.pickle",
+            {
+                "cramped_room": 160.2,
+                "asymmetric_advantages": 125.7,
+                "coordination_ring": 128.1,
+                "forced_coordination": 67.9,
+                "counter_circuit": 63.5,
+            },
+        ),
+    }
+)
 
 
 # -- the paper-style table ----------------------------------------------------------------------
@@ -59,6 +86,60 @@ class ProxyHumanResult:
     se: float
     episodes: int
     training_seeds: tuple[int, ...] = ()
+
+
+@dataclass(frozen=True)
+class TrainFit:
+    """Mean sparse return with the entry's own training partners on one layout (the evaluator's
+    seeds and episodes, every partner and speed equally weighted, both seats pooled): the mean
+    over training seeds of each seed's mean ± the SE across seeds (one seed: ± its episode SE).
+
+    Attributes:
+        by_speed: for an entry trained at several speeds, the same mean at each speed.
+    """
+
+    mean: float
+    se: float
+    partners: int
+    training_seeds: tuple[int, ...]
+    by_speed: tuple[tuple[float, float], ...] = ()
+
+
+def train_fit(results: Results, key: str, layout: str) -> TrainFit | None:
+    """Entry `key`'s `TrainFit` on `layout` from the stored train-fit runs (None: none stored
+    for its seed 0)."""
+    from ahtbench.evaluate.train_fit import speed_of
+
+    per_seed = {
+        k: runs
+        for (entry, k, lay), runs in sorted(results.train_fit.items())
+        if entry == key and lay == layout and runs
+    }
+    if 0 not in per_seed:
+        return None
+    means = np.array([np.mean([r.mean() for r in runs.values()]) for runs in per_seed.values()])
+    if len(means) > 1:
+        se = float(means.std(ddof=1) / np.sqrt(len(means)))
+    else:
+        se = float(stats.mean_and_se(np.concatenate(list(per_seed[0].values())))[1])
+    speeds = sorted({speed_of(label) for runs in per_seed.values() for label in runs}, reverse=True)
+    by_speed = ()
+    if len(speeds) > 1:
+        by_speed = tuple(
+            (
+                p,
+                float(
+                    np.mean(
+                        [
+                            np.mean([r.mean() for lab, r in runs.items() if speed_of(lab) == p])
+                            for runs in per_seed.values()
+                        ]
+                    )
+                ),
+            )
+            for p in speeds
+        )
+    return TrainFit(float(means.mean()), se, len(per_seed[0]), tuple(per_seed), by_speed)
 
 
 @dataclass(frozen=True)
@@ -100,6 +181,8 @@ class PaperRow:
         seeds: layout -> training seed -> that seed's result (entries only, else empty).
         costs: layout -> training cost; None for submissions that are not reference entries.
         paper: the seed paper's Table 1 figure (cramped_room), as printed there.
+        fit: layout -> return with its own training partners (entries only).
+        published: layout -> Carroll et al.'s published return (`CARROLL_PUBLISHED`).
     """
 
     label: str
@@ -108,6 +191,8 @@ class PaperRow:
     costs: dict[str, TrainingCost] | None
     paper: str | None
     seeds: dict[str, dict[int, ProxyHumanResult]] = field(default_factory=dict)
+    fit: dict[str, TrainFit | None] = field(default_factory=dict)
+    published: dict[str, float] = field(default_factory=dict)
 
     @property
     def cost(self) -> TrainingCost | None:
@@ -145,6 +230,12 @@ def paper_table(
                 {lay: training_cost(entries_dir, lay, entry.key) for lay in layouts},
                 PAPER_TABLE_1.get(entry.key),
                 {lay: found for lay, found in seeds.items() if found},
+                {lay: train_fit(results, entry.key, lay) for lay in layouts},
+                {
+                    lay: CARROLL_PUBLISHED[entry.key][1][lay]
+                    for lay in layouts
+                    if entry.key in CARROLL_PUBLISHED and lay in CARROLL_PUBLISHED[entry.key][1]
+                },
             )
         )
     for sub in results.ranked:
@@ -198,7 +289,7 @@ def _over_seeds(seeds: dict[int, ProxyHumanResult]) -> ProxyHumanResult | None:
     )
 
 
-_SP_ID = re.compile(r"^sp-s(?P<seed>[0-9]+)/")
+_SP_ID = re.compile(r"^sp-s(?P<seed>[0-9]+)(-[a-z]+)?/")
 
 
 def training_cost(entries_dir: Path, layout: str, key: str) -> TrainingCost:
@@ -215,11 +306,13 @@ def training_cost(entries_dir: Path, layout: str, key: str) -> TrainingCost:
     partners = extra.get("partners")
     if not isinstance(partners, list):
         return MISSING_COST
-    for partner_id in partners:
-        match = _SP_ID.match(str(partner_id))
-        sp = match and _manifest(entries_dir / layout / "population" / f"sp-s{match['seed']}.pt")
+    # A population seed counts once however many of its checkpoints are partners (FCP); a
+    # partner that is no self-play agent (PPO_BC's BC human) is no PPO training of its own.
+    seeds = sorted({int(m["seed"]) for m in map(_SP_ID.match, map(str, partners)) if m})
+    for seed in seeds:
+        sp = _manifest(entries_dir / layout / "population" / f"sp-s{seed}.pt")
         if not sp:
-            return TrainingCost(len(partners), None, None)
+            return TrainingCost(len(seeds), None, None)
         cost += TrainingCost(1, sp[0], _wall(sp[1]))
     return cost
 

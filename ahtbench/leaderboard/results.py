@@ -14,6 +14,7 @@ import numpy as np
 from ahtbench.errors import UserError
 from ahtbench.evaluate import DEFAULT_DB
 from ahtbench.evaluate.references import FLOOR, NORMALIZER_DIGITS
+from ahtbench.evaluate.train_fit import TRAIN_FIT_KIND, train_fit_name
 from ahtbench.hashing import sha256_file
 from ahtbench.overcooked.layouts import ALIASES, LAYOUTS
 from ahtbench.partners import REPO_ROOT, Category
@@ -115,6 +116,9 @@ class Results:
     partner_set_version: str
     sources: tuple[str, ...]
     hidden: int
+    train_fit: dict[tuple[str, int, str], dict[str, np.ndarray]] = field(default_factory=dict)
+    """(entry, training seed, layout) -> training partner run label -> both seats' returns
+    (`evaluate.train_fit`; the newest stored evaluation of that checkpoint)"""
 
     @property
     def normalizers(self) -> tuple[StoredSubmission, ...]:
@@ -239,6 +243,10 @@ def load_results(paths: Sequence[str | Path], versions: tuple[str, str] | None =
     subs = pd.concat([f[1] for f in frames], ignore_index=True)
     eps = pd.concat([f[2] for f in frames], ignore_index=True)
     runs = pd.concat([f[3] for f in frames], ignore_index=True)
+    train_fit = _train_fit(subs, eps)
+    fit_uids = set(subs.loc[subs["kind"] == TRAIN_FIT_KIND, "uid"])
+    subs = subs[~subs["uid"].isin(fit_uids)]
+    eps, runs = eps[~eps["uid"].isin(fit_uids)], runs[~runs["uid"].isin(fit_uids)]
     # Games with people are no partner task: they get their own column, never a score. They
     # join the shown row of the same agent (name, fingerprint, versions) in whichever file they
     # are, so games stored beside the bundled file show on the bundled entries.
@@ -307,7 +315,25 @@ def load_results(paths: Sequence[str | Path], versions: tuple[str, str] | None =
                 training_seed=training_seed,
             )
         )
-    return Results(tuple(submissions), *versions, sources, total - len(submissions))
+    return Results(tuple(submissions), *versions, sources, total - len(submissions), train_fit)
+
+
+def _train_fit(subs, eps) -> dict[tuple[str, int, str], dict[str, np.ndarray]]:
+    """The stored train-fit runs (see `Results.train_fit`): of each entry seed's checkpoint on
+    a layout, the newest evaluation."""
+    out: dict[tuple[str, int, str], dict[str, np.ndarray]] = {}
+    fit = subs[subs["kind"] == TRAIN_FIT_KIND].sort_values(["created", "source", "id"])
+    by_name = {}
+    for entry in ENTRIES.values():
+        for k in TRAINING_SEEDS:
+            by_name[train_fit_name(entry, k)] = (entry.key, k)
+    for uid, name in fit[["uid", "name"]].itertuples(index=False):
+        if name not in by_name:
+            continue
+        key, k = by_name[name]
+        for (layout, label), group in eps[eps["uid"] == uid].groupby(["layout", "partner_id"]):
+            out.setdefault((key, k, layout), {})[label] = group["return"].to_numpy(np.float64)
+    return out
 
 
 def current_versions() -> tuple[str, str]:

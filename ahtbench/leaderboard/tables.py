@@ -234,6 +234,9 @@ PAPER_CSV_HEADER = (
     "sp_models",
     "env_steps",
     "wall_time_s",
+    "train_fit_mean",
+    "train_fit_se",
+    "carroll_published",
 )
 
 
@@ -250,7 +253,9 @@ def paper_csv(table: PaperTable) -> str:
             cost = row.costs.get(lay) if row.costs else None
             found = [(str(k), r) for k, r in row.seeds.get(lay, {}).items()]
             found += [("mean" if row.entry and res else "", res)]
+            fit = row.fit.get(lay)
             for seed, r in found:
+                whole = seed in ("mean", "")  # the train fit is given over seeds, as the table
                 rows.append(
                     (
                         row.entry or "",
@@ -265,6 +270,9 @@ def paper_csv(table: PaperTable) -> str:
                         cost.sp_models if cost else None,
                         cost.env_steps if cost else None,
                         cost.wall_s if cost else None,
+                        fit.mean if fit and whole else None,
+                        fit.se if fit and whole else None,
+                        row.published.get(lay) if whole else None,
                     )
                 )
     return _csv(PAPER_CSV_HEADER, rows)

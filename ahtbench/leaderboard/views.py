@@ -11,11 +11,13 @@ from ahtbench import stats
 from ahtbench.evaluate.references import FLOOR
 from ahtbench.leaderboard.compare import Comparison
 from ahtbench.leaderboard.paper import (
+    CARROLL_PUBLISHED,
     PAPER_LAYOUT,
     PROXY_HUMAN,
     PaperRow,
     PaperTable,
     ProxyHumanResult,
+    TrainFit,
     TrainingCost,
 )
 from ahtbench.leaderboard.ranking import Leaderboard, Provenance
@@ -222,6 +224,16 @@ def _proxy_human_text(row: PaperRow, res: ProxyHumanResult) -> str:
     return text
 
 
+def _train_fit_text(fit: TrainFit) -> str:
+    text = f"{fit.mean:.1f} ± {fit.se:.1f}"
+    if fit.by_speed:
+        text += " (" + ", ".join(f"p={p:g}: {m:.1f}" for p, m in fit.by_speed) + ")"
+    if fit.training_seeds != TRAINING_SEEDS:
+        many = len(fit.training_seeds) > 1
+        text += f" (seed{'s' if many else ''} {', '.join(map(str, fit.training_seeds))})"
+    return text
+
+
 def paper_view(table: PaperTable) -> View:
     """Rows SP ... BR(H_gamma) (then other submissions): proxy-human return ± SE per layout, the
     seed paper's Table 1 column beside cramped_room, and training cost."""
@@ -230,6 +242,8 @@ def paper_view(table: PaperTable) -> View:
         headers.append(f"proxy human, {lay}")
         if lay == PAPER_LAYOUT:
             headers.append(f"{lay}, from the paper (Table 1)")
+        headers.append(f"with its training partners, {lay}")
+        headers.append(f"Carroll et al. (published), {lay}")
     headers += ["SP models trained", "env steps", "training wall time"]
     rows = []
     for row in table.rows:
@@ -239,6 +253,10 @@ def paper_view(table: PaperTable) -> View:
             cells.append(Cell(_proxy_human_text(row, res), res.mean) if res else Cell("-"))
             if lay == PAPER_LAYOUT:
                 cells.append(Cell(row.paper or "-", row.paper))
+            fit = row.fit.get(lay)
+            cells.append(Cell(_train_fit_text(fit), fit.mean) if fit else Cell("-"))
+            published = row.published.get(lay)
+            cells.append(Cell(f"{published:.1f}", published) if published else Cell("-"))
         cost = row.cost or TrainingCost(None, None, None)
         cells.append(
             Cell("-") if cost.sp_models is None else Cell(str(cost.sp_models), cost.sp_models)
@@ -270,6 +288,19 @@ def paper_view(table: PaperTable) -> View:
             "'from the paper': Table 1 of the seed paper (Bansal et al.) as printed there, not "
             "computed by ahtbench; it has no BR(H_gamma) row."
         )
+    notes.append(
+        "'with its training partners': mean sparse return with the entry's own train-visible "
+        "training partners (SP: itself; BR(H_speed): its partner at each speed, shown as "
+        "p=<speed>), played with the evaluator's seeds and episodes, every partner weighted "
+        "alike, over training seeds as above ('-': not stored; `ahtbench leaderboard --refresh` "
+        "stores it where the partners' weights are on the machine)."
+    )
+    notes.append(
+        "'Carroll et al. (published)': SP and PPO_BC returns as published by Carroll et al. "
+        "(2019), both seats over 5 seeds, with their proxy human, not ours ("
+        + "; ".join(f"{key}: {source}" for key, (source, _) in CARROLL_PUBLISHED.items())
+        + "); not computed by ahtbench."
+    )
     notes.append(provenance_text(table.provenance))
     return View(
         "paper",
