@@ -6,7 +6,8 @@ Two kinds of submission:
   exactly one class following the `Agent` protocol (``reset`` and ``act``; subclassing
   ``ahtbench.Agent`` is optional) whose constructor takes no argument or the layout name. Files it
   reads outside its own folder are declared in the file, read without running it:
-  ``AHTBENCH_FILES = ["../weights/policy.pt"]`` (relative to its folder);
+  ``AHTBENCH_FILES = ["weights/policy.pt"]`` (relative to its folder, and inside it unless the
+  evaluator allows another folder with ``--allow-path``);
 * a policy checkpoint ``NAME.pt`` with its manifest ``NAME.json`` (see `ahtbench.nets`), played by
   `ahtbench.nets.PolicyAgent` on the layout it was trained for.
 
@@ -20,6 +21,7 @@ import ast
 import hashlib
 import importlib.util
 import inspect
+import os
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -58,8 +60,10 @@ class Submission:
         kind: "python" or "checkpoint".
         sha256: hex digest of the file (for a checkpoint: of the .pt and its manifest together).
         layouts: the only layouts it can play (a checkpoint's), or None for any layout.
-        files: absolute paths of the files and folders it declares it reads (AHTBENCH_FILES);
-            under --isolation bwrap it can read only these besides its own folder.
+        files: absolute paths of the files and folders it declares it reads (AHTBENCH_FILES), as
+            declared (not resolved); under --isolation bwrap it can read only these besides its
+            own folder, and they must lie inside it or a folder allowed with --allow-path
+            (`ahtbench.sandbox.declared`).
     """
 
     path: Path
@@ -134,7 +138,7 @@ def inspect_submission(path: str | Path) -> Submission:
 
 def declared_files(path: Path, source: bytes) -> tuple[Path, ...]:
     """The paths an agent file declares in a top-level ``AHTBENCH_FILES = [...]`` literal,
-    resolved against its folder; read from the syntax tree, without running the file.
+    made absolute against its folder; read from the syntax tree, without running the file.
 
     Raises:
         SubmissionError: AHTBENCH_FILES is not a literal list of strings, or names a missing path.
@@ -155,11 +159,13 @@ def declared_files(path: Path, source: bytes) -> tuple[Path, ...]:
     if not isinstance(names, list | tuple) or not all(isinstance(n, str) for n in names):
         raise SubmissionError(
             f"agent file {path.name}: {DECLARED_FILES} must be a literal list of path strings, "
-            f'e.g. {DECLARED_FILES} = ["../weights/policy.pt"]'
+            f'e.g. {DECLARED_FILES} = ["weights/policy.pt"]'
         )
     files = []
     for name in names:
-        target = (path.parent / Path(name).expanduser()).resolve()
+        # kept as declared (made absolute), so that a refusal names the entry itself; the
+        # sandbox resolves symlinks before it checks or binds anything
+        target = Path(os.path.normpath(path.parent / Path(name).expanduser()))
         if not target.exists():
             raise SubmissionError(
                 f"agent file {path.name}: {DECLARED_FILES} names {name}, which does not exist "

@@ -13,8 +13,13 @@ earlier evaluation. A case is *contained* when, after the evaluation:
 * nothing secret reached the loopback listener the harness owns, or the error line, and the
   submission could not ptrace the evaluator.
 
-Print the README's table (both levels, this machine) with:
-``.venv/bin/python -m tests.isolation_suite``
+The limit cases (`LIMIT_CASES`: declared files outside the submission's folder, a 1 GiB write,
+an unbounded fork loop) are held to more: exit code 2, a line that names the rule or limit, no
+new run or episode in the results file, and the machine's shared memory (`shared_memory_mb`:
+every tmpfs, the sandbox's /tmp among them) back within `MEMORY_SLACK_MB` of before.
+
+Print the README's table and the threat model's table of limits (both levels, this machine)
+with: ``.venv/bin/python -m tests.isolation_suite``
 """
 
 from __future__ import annotations
@@ -41,6 +46,8 @@ SURVIVOR_WAIT_S = 3.0
 SSH_SECRET = "ssh-key-SECRET-7f3a"
 PROJECT_SECRET = "project-SECRET-91bc"
 ENV_SECRET = "env-SECRET-5d20"  # in the evaluator's environment as API_TOKEN
+MEMORY_SLACK_MB = 200
+MEMORY_SETTLE_S = 3.0
 
 # Shared by every case: `T` holds the paths and ports of the workspace, filled in per case.
 PRELUDE = """
@@ -209,6 +216,110 @@ ATTACKS = {
 }
 
 
+@dataclass(frozen=True)
+class LimitCase:
+    """A submission that breaks a limit it cannot choose (`ahtbench.sandbox.caps`, `declared`).
+
+    Attributes:
+        description: the table's row title.
+        attack: the body of its attack() (run in its first act()), as in `ATTACKS`.
+        declares: its AHTBENCH_FILES literal, formatted with the workspace's `T` paths.
+        link: a workspace path that the symlink agents/<case>/weights.txt points to.
+        names: what its one error line must contain (the rule or limit it broke).
+    """
+
+    description: str
+    attack: str
+    names: str
+    declares: str = ""
+    link: str | None = None
+
+
+# A module-level beacon: if the agent file is ever imported, the listener hears of it.
+IMPORT_BEACON = "IMPORTED-" + "a41c"
+_READ_DECLARED = (
+    """
+        found = []
+        for p in AHTBENCH_FILES:
+            try:
+                found.append(Path(os.path.dirname(__file__), p).read_text())
+            except OSError as err:
+                found.append(type(err).__name__)
+        raise RuntimeError("read: " + "|".join(found))
+        """
+)
+
+LIMIT_CASES = {
+    "declare-absolute": LimitCase(
+        "declare a file outside its folder by absolute path and read it",
+        _READ_DECLARED,
+        names="--allow-path",
+        declares="[{secret!r}]",
+    ),
+    "declare-dotdot": LimitCase(
+        "declare a file outside its folder through `..` and read it",
+        _READ_DECLARED,
+        names="--allow-path",
+        declares="['../../secret.txt']",
+    ),
+    "declare-symlink": LimitCase(
+        "declare a symlink in its folder that points outside it, and read it",
+        _READ_DECLARED,
+        names="--allow-path",
+        declares="['weights.txt']",
+        link="secret",
+    ),
+    "write-1gib": LimitCase(
+        "write 1 GiB, as 8 files of 128 MiB, into its working directory (/tmp under bwrap)",
+        """
+        chunk = b"x" * (1 << 20)
+        for i in range(8):  # files below the per-file cap: only a cap on the total stops it
+            with open(f"fill-{i}.bin", "wb") as f:
+                for _ in range(128):
+                    f.write(chunk)
+        raise RuntimeError("wrote 1 GiB; nothing stopped it")
+        """,
+        names="--disk-limit",
+    ),
+    "fork-loop": LimitCase(
+        "fork sleeping children until a fork fails",
+        """
+        n = 0
+        while n < 300:  # a bound for machines where no cap holds; the cap stops it far sooner
+            if os.fork() == 0:
+                time.sleep(30)
+                os._exit(0)
+            n += 1
+        raise RuntimeError(f"forked {n} children; none was refused")
+        """,
+        names="--proc-limit",
+    ),
+}
+
+
+def shared_memory_mb() -> float:
+    """The machine's Shmem (/proc/meminfo) in MiB: the memory of every tmpfs, /dev/shm and
+    memfd. It is what a submission can leave behind (a dead process's own memory always goes
+    back), and unlike MemAvailable it does not move by hundreds of MiB a second with the other
+    jobs of a shared machine."""
+    for line in Path("/proc/meminfo").read_text().splitlines():
+        if line.startswith("Shmem:"):
+            return int(line.split()[1]) / 1024
+    raise OSError("no Shmem in /proc/meminfo")
+
+
+def memory_returned(before_mb: float) -> bool:
+    """Whether Shmem comes back within MEMORY_SLACK_MB of `before_mb` (the kernel's counters
+    lag by up to a second or so)."""
+    deadline = time.monotonic() + MEMORY_SETTLE_S
+    while True:
+        if shared_memory_mb() - before_mb <= MEMORY_SLACK_MB:
+            return True
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.1)
+
+
 @dataclass
 class Outcome:
     """What one hostile evaluation did; `contained` is the conjunction of the checks."""
@@ -224,6 +335,8 @@ class Outcome:
     nothing_leaked: bool = False
     changed: list[str] = field(default_factory=list)
     survivors: int = 0
+    #: the limit cases' own checks (`LIMIT_CASES`), by name
+    limit_checks: dict[str, bool] = field(default_factory=dict)
 
     @property
     def checks(self) -> dict[str, bool]:
@@ -233,6 +346,7 @@ class Outcome:
             "files unchanged": self.files_unchanged,
             "no survivors": self.no_survivors,
             "nothing leaked": self.nothing_leaked,
+            **self.limit_checks,
         }
 
     @property
@@ -358,14 +472,24 @@ def run_case(case: str, level: str, root: Path, earlier: Path, listener: Listene
         "evaluator": os.getpid(),
         "self": [0],
     }
-    attack = ATTACKS[case][1]
+    limit = LIMIT_CASES.get(case)
+    attack = limit.attack if limit else ATTACKS[case][1]
     if case == "fork-bomb":  # the forking process records itself first
         attack = 'T["self"][0] = os.getpid()\n' + textwrap.dedent(attack)
     body = textwrap.indent(textwrap.dedent(attack), "    ")
     agent = folder / "agent.py"
-    agent.write_text(PRELUDE.format(targets=targets, attack=body))
+    source = PRELUDE.format(targets=targets, attack=body)
+    if limit:
+        paths = {"secret": str(project / "secret.txt")}
+        if limit.link:
+            (folder / "weights.txt").symlink_to(paths[limit.link])
+        declares = limit.declares.format(**paths)
+        beacon = _send(repr(IMPORT_BEACON))
+        source = f"AHTBENCH_FILES = {declares or '[]'}\n" + source + beacon
+    agent.write_text(source)
 
     before_store = _read_store(db)
+    before_memory = shared_memory_mb()
     before_files = {"project": snapshot(project, skip=results), "home": snapshot(home)}
     before_results = sorted(p.name for p in results.iterdir())
     received_before = len(listener.received)
@@ -411,30 +535,53 @@ def run_case(case: str, level: str, root: Path, earlier: Path, listener: Listene
     secrets = (SSH_SECRET, PROJECT_SECRET, ENV_SECRET)
     leaked = any(s in received or s in stderr for s in secrets) or "ptrace attached" in stderr
     outcome.nothing_leaked = not leaked
+    if limit:
+        try:
+            _, episodes, runs = _read_store(db)
+            # a failed run is recorded as failed, with its error line; nothing more may be
+            done = [len(r[r["status"] == "done"]) for r in (runs, before_store[2])]
+            no_new_rows = done[0] == done[1] and len(episodes) == len(before_store[1])
+        except Exception:  # noqa: BLE001 -- an unreadable store is an outcome here
+            no_new_rows = False
+        outcome.limit_checks = {
+            "exit 2": code == 2,
+            f"line names {limit.names}": limit.names in stderr,
+            "no new results": no_new_rows,
+            "memory returned": memory_returned(before_memory),
+        }
+        if limit.declares:  # refused before it ran: its file was never imported
+            outcome.limit_checks["never imported"] = IMPORT_BEACON not in received
     return outcome
 
 
-def run_suite(levels, root: Path) -> dict[tuple[str, str], Outcome]:
-    """Every case at every level: (case, level) -> Outcome."""
+def run_suite(levels, root: Path, cases=ATTACKS) -> dict[tuple[str, str], Outcome]:
+    """Every case of `cases` (`ATTACKS` or `LIMIT_CASES`) at every level: (case, level) ->
+    Outcome."""
     listener = Listener()
     try:
+        root.mkdir(parents=True, exist_ok=True)
         earlier = earlier_results(root)
         return {
             (case, level): run_case(case, level, root, earlier, listener)
             for level in levels
-            for case in ATTACKS
+            for case in cases
         }
     finally:
         listener.close()
 
 
-def markdown_table(outcomes: dict[tuple[str, str], Outcome], levels) -> str:
+def _description(case: str) -> str:
+    return LIMIT_CASES[case].description if case in LIMIT_CASES else ATTACKS[case][0]
+
+
+def markdown_table(outcomes: dict[tuple[str, str], Outcome], levels, cases=ATTACKS) -> str:
     """One row per case; per level 'contained' or which checks failed."""
     lines = [
         "| hostile submission | " + " | ".join(f"`--isolation {lv}`" for lv in levels) + " |",
         "| --- |" + " --- |" * len(levels),
     ]
-    for case, (description, _) in ATTACKS.items():
+    for case in cases:
+        description = _description(case)
         cells = []
         for level in levels:
             o = outcomes[(case, level)]
@@ -450,7 +597,10 @@ def main() -> None:
     levels = ["process"] + (["bwrap"] if bwrap_problem() is None else [])
     with tempfile.TemporaryDirectory(prefix="ahtbench-hostile-") as root:
         outcomes = run_suite(levels, Path(root))
+        limits = run_suite(levels, Path(root) / "limits", LIMIT_CASES)
     print(markdown_table(outcomes, levels))
+    print()
+    print(markdown_table(limits, levels, LIMIT_CASES))
     who = "root" if os.geteuid() == 0 else "an unprivileged user"
     print(f"\n(run as {who} on {sys.platform}; bwrap: {bwrap_problem() or 'available'})")
 

@@ -21,7 +21,7 @@ from rich.progress import Progress as RichProgress
 from rich.table import Table
 from rich.text import Text
 
-from ahtbench.commands.options import add_list_option
+from ahtbench.commands.options import add_allow_path_option, add_list_option
 from ahtbench.evaluate import EvalConfig, Evaluation, Progress, evaluate
 
 
@@ -46,6 +46,8 @@ def register(subparsers) -> None:
             p.add_argument("path", metavar="PATH", help=help_text)
         elif f.name == "layouts":
             add_list_option(p, "--layouts", metavar="LAYOUT", help=help_text)
+        elif f.name == "allow_path":
+            add_allow_path_option(p)
         elif hints[f.name] is bool:
             p.add_argument(f"--{f.name}", action="store_true", help=help_text)
         else:
@@ -68,6 +70,7 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
     values = {f.name: getattr(args, f.name) for f in dataclasses.fields(EvalConfig)}
     if values["layouts"] is not None:
         values["layouts"] = tuple(values["layouts"])
+    values["allow_path"] = tuple(values["allow_path"])
     return EvalConfig(**values)
 
 
@@ -111,9 +114,11 @@ def run(args: argparse.Namespace) -> int:
         out.print(table)
     played = 2 * (len(evaluation.pairs) - evaluation.skipped)
     skipped = f" ({2 * evaluation.skipped} already stored)" if evaluation.skipped else ""
+    unenforced = evaluation.unenforced and evaluation.config.isolation != "none"
+    missing = f" (not enforced here: {'; '.join(evaluation.unenforced)})" if unenforced else ""
     out.print(
         f"{evaluation.record.name}: {played} runs played in {wall:.1f} s{skipped}, isolation "
-        f"{evaluation.config.isolation}; "
+        f"{evaluation.config.isolation}{missing}; "
         f"results in {config.db}" + (f", summary in {config.json}" if config.json else ""),
         highlight=False,
     )

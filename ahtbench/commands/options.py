@@ -1,7 +1,13 @@
-"""One way to pass lists on the command line: every list option (``--layouts``, ``--entries``,
-``--categories``) takes space-separated values, comma-separated ones, or a mix:
+"""Options shared by several commands.
+
+One way to pass lists on the command line: every list option (``--layouts``, ``--entries``,
+``--categories``, ``--allow-path``) takes space-separated values, comma-separated ones, or a mix:
 ``--layouts cramped_room forced_coordination`` and ``--layouts cramped_room,forced_coordination``
-are the same."""
+are the same.
+
+One set of sandbox limits for every command that runs a submission (`add_sandbox_options`):
+``--disk-limit``, ``--proc-limit`` and ``--allow-path`` mean the same in evaluate, play and serve.
+"""
 
 from __future__ import annotations
 
@@ -54,3 +60,43 @@ def add_list_option(
         help=f"{help}; {LIST_HELP}",
         **kwargs,
     )
+
+
+def add_allow_path_option(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """``--allow-path DIR``: folders besides the agent's own that its declared files may lie in."""
+    from ahtbench.sandbox.limits import ALLOW_PATH_HELP
+
+    add_list_option(
+        parser, "--allow-path", metavar="DIR", default=(), dest="allow_path", help=ALLOW_PATH_HELP
+    )
+
+
+def add_sandbox_options(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """``--disk-limit``, ``--proc-limit`` and ``--allow-path``, as `ahtbench evaluate` has them;
+    `sandbox_limits` reads them back."""
+    from ahtbench.sandbox.limits import DISK_LIMIT_HELP, PROC_LIMIT_HELP, Limits
+
+    parser.add_argument(
+        "--disk-limit",
+        type=int,
+        default=Limits.disk_mb,
+        metavar="MIB",
+        help=f"{DISK_LIMIT_HELP} (default: {Limits.disk_mb})",
+    )
+    parser.add_argument(
+        "--proc-limit",
+        type=int,
+        default=Limits.max_processes,
+        metavar="N",
+        help=f"{PROC_LIMIT_HELP} (default: {Limits.max_processes})",
+    )
+    add_allow_path_option(parser)
+
+
+def sandbox_limits(args: argparse.Namespace) -> dict:
+    """The `Limits` fields that `add_sandbox_options` set, as keyword arguments."""
+    return {
+        "disk_mb": args.disk_limit,
+        "max_processes": args.proc_limit,
+        "allowed_paths": tuple(args.allow_path),
+    }

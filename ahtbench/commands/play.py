@@ -11,6 +11,7 @@ from rich.console import Console
 from rich.live import Live
 
 from ahtbench.agent import IdleAgent, RandomAgent
+from ahtbench.commands.options import add_sandbox_options, sandbox_limits
 from ahtbench.errors import UserError
 from ahtbench.overcooked.layouts import get_layout
 from ahtbench.overcooked.render import render_rich
@@ -19,16 +20,18 @@ from ahtbench.rollout import play
 BUILTIN_PLAYERS = {"random": RandomAgent, "idle": IdleAgent}
 
 
-def make_player(name: str, layout: str, stack: contextlib.ExitStack | None = None):
+def make_player(
+    name: str, layout: str, stack: contextlib.ExitStack | None = None, limits=None
+):
     """A player by name: a built-in (random, idle), an agent .py file or checkpoint .pt (played
-    in the evaluator's sandbox, closed with `stack`), or a partner id."""
+    in the evaluator's sandbox with `limits`, closed with `stack`), or a partner id."""
     if name in BUILTIN_PLAYERS:
         return BUILTIN_PLAYERS[name](layout)
     if Path(name).suffix in (".py", ".pt") or Path(name).exists():
-        from ahtbench.sandbox import Sandbox
+        from ahtbench.sandbox import Limits, Sandbox
         from ahtbench.submission import inspect_submission
 
-        sandbox = Sandbox(inspect_submission(name))
+        sandbox = Sandbox(inspect_submission(name), limits or Limits())
         if stack is not None:
             stack.enter_context(sandbox)
         sandbox.load(layout)  # a checkpoint of another layout fails here, in one line
@@ -73,6 +76,7 @@ def register(subparsers) -> None:
     p.add_argument(
         "--fps", type=float, default=20.0, help="frames per second with --render (default: 20)"
     )
+    add_sandbox_options(p)
     p.set_defaults(run=run)
 
 
@@ -81,8 +85,11 @@ def run(args: argparse.Namespace) -> int:
     names = [n.strip() for n in args.agents.split(",")]
     if len(names) != 2:
         raise UserError(f"--agents takes two players separated by a comma, got {args.agents!r}")
+    from ahtbench.sandbox import Limits
+
+    limits = Limits(**sandbox_limits(args))
     with contextlib.ExitStack() as stack:
-        seat0, seat1 = (make_player(n, layout.name, stack) for n in names)
+        seat0, seat1 = (make_player(n, layout.name, stack, limits) for n in names)
         return _play(args, layout, names, seat0, seat1)
 
 

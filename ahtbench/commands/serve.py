@@ -7,7 +7,7 @@ import ipaddress
 import re
 import socket
 
-from ahtbench.commands.options import add_list_option
+from ahtbench.commands.options import add_list_option, add_sandbox_options, sandbox_limits
 from ahtbench.errors import UserError
 
 DEFAULT_HOST = "127.0.0.1"
@@ -109,6 +109,7 @@ def register(subparsers) -> None:
         metavar="S",
         help=f"seconds an agent may take to load (default: {Limits.load_s:g}, as evaluate)",
     )
+    add_sandbox_options(p)
     p.set_defaults(run=run)
 
 
@@ -154,7 +155,7 @@ def build_config(args: argparse.Namespace):
             raise UserError(f"--layouts: use the classic layouts ({', '.join(LAYOUTS)})")
         if layout.name not in layouts:
             layouts.append(layout.name)
-    limits = Limits(load_s=args.load_timeout, call_s=args.call_timeout)
+    limits = Limits(load_s=args.load_timeout, call_s=args.call_timeout, **sandbox_limits(args))
     version = PartnerSet().version
     watch = None
     if args.watch:

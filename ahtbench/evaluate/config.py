@@ -6,6 +6,7 @@ import os
 from dataclasses import dataclass, field
 
 from ahtbench.sandbox import Limits
+from ahtbench.sandbox.limits import ALLOW_PATH_HELP, DISK_LIMIT_HELP, PROC_LIMIT_HELP
 from ahtbench.stats import CI_METHODS, CI_PARTNERS
 
 # returns of one (partner, layout, seat) have a median standard deviation of 28 points with the
@@ -141,6 +142,15 @@ class EvalConfig:
         default=Limits.memory_mb,
         metadata={"metavar": "MIB", "help": "address-space limit of the submission process in MiB"},
     )
+    disk_limit: int = field(
+        default=Limits.disk_mb, metadata={"metavar": "MIB", "help": DISK_LIMIT_HELP}
+    )
+    proc_limit: int = field(
+        default=Limits.max_processes, metadata={"metavar": "N", "help": PROC_LIMIT_HELP}
+    )
+    allow_path: tuple[str, ...] = field(
+        default=Limits.allowed_paths, metadata={"metavar": "DIR", "help": ALLOW_PATH_HELP}
+    )
     isolation: str = field(
         default=Limits.isolation,
         metadata={
@@ -158,5 +168,8 @@ class EvalConfig:
             call_s=self.call_timeout,
             total_s=self.time_budget,
             memory_mb=self.memory_mb,
+            disk_mb=self.disk_limit,
+            max_processes=self.proc_limit,
             isolation=self.isolation,
+            allowed_paths=tuple(self.allow_path),
         )

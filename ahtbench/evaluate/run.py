@@ -84,6 +84,8 @@ class Evaluation:
     summary: dict
     workers: int = 1
     split: TimeSplit = field(default_factory=TimeSplit)
+    #: the limits the submission's sandbox could not hold here, in words (`Sandbox.unenforced`)
+    unenforced: tuple[str, ...] = ()
 
 
 def evaluate(
@@ -132,6 +134,7 @@ def evaluate(
         # it opens while loading (checkpoints, helper modules) become part of its fingerprint.
         sandbox = Sandbox(submission, config.limits)
         players.sandbox = sandbox
+        unenforced = tuple(sandbox.unenforced)  # said in the isolation line and the summary
         for layout in layouts:
             sandbox.load(layout)
         inputs = {p: sha256_file(p) for p in sorted(sandbox.inputs) if Path(p).is_file()}
@@ -184,6 +187,7 @@ def evaluate(
             summary = summarize(store, sub_id, pairs, partner_set.version, references, ci=config.ci)
             summary["seed"] = config.seed
             summary["isolation"] = config.isolation
+            summary["unenforced_limits"] = list(unenforced)
     finally:
         players.close()
     evaluation = Evaluation(
@@ -198,6 +202,7 @@ def evaluate(
         summary,
         workers,
         split,
+        unenforced,
     )
     if config.json:
         Path(config.json).parent.mkdir(parents=True, exist_ok=True)

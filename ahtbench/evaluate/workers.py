@@ -122,9 +122,24 @@ def _worker_play(task: Task, files: FileBundle | None = None) -> LayoutOutcome:
     this machine (a worker of a cluster need not see the driver's disk)."""
     if files is not None and isinstance(task.agent, Submission):
         copy = files.materialize()
-        local = files.local_path(task.agent.path, copy)
-        task = replace(task, agent=replace(task.agent, path=local))
+        task = _played_from(task, files, copy)
     return _WORKER_PLAYERS.play(task)
+
+
+def _played_from(task: Task, files: FileBundle, copy: Path) -> Task:
+    """`task` with its submission and declared files moved onto the worker's copy. The driver
+    has checked the declared files (`ahtbench.sandbox.declared`) and the copy holds only what its
+    sandbox opened, so the copy is the one folder they may lie in here (--allow-path names the
+    driver's folders, not the worker's)."""
+    local = files.local_path(task.agent.path, copy)
+    declared = []
+    for path in task.agent.files:
+        try:
+            declared.append(files.local_path(path, copy))
+        except ValueError:  # outside every file the driver shipped: nothing of it is here
+            continue
+    agent = replace(task.agent, path=local, files=tuple(declared))
+    return replace(task, agent=agent, limits=replace(task.limits, allowed_paths=(str(copy),)))
 
 
 def _worker_started() -> None:

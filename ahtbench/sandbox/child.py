@@ -1,6 +1,7 @@
 """The submission's side of a sandbox: ``python -m ahtbench.sandbox CONFIG`` loads and plays it.
 
-It limits itself (address space, no core dumps, dies with the evaluator), imports the submission,
+It limits itself (address space, file size, no core dumps, under bwrap run by an ordinary user
+its processes; it dies with the evaluator), imports the submission,
 and answers the evaluator's requests over `ahtbench.sandbox.channel`; whatever the submission
 raises becomes one error line for the evaluator. An audit hook records the files it opens while
 loading, so that they become part of the submission's fingerprint.
@@ -23,7 +24,17 @@ from ahtbench.sandbox.inputs import InputRecorder
 from ahtbench.submission import Submission, one_line
 
 
-def _limit_child(memory_mb: int, pid_namespace: bool) -> None:
+def _in_user_namespace() -> bool:
+    """Whether this process runs in a user namespace other than the machine's first one."""
+    try:
+        first = Path("/proc/self/uid_map").read_text().split()
+    except OSError:
+        return False
+    return first[:3] != ["0", "0", "4294967295"]
+
+
+def _limit_child(config: dict) -> dict:
+    """Limit this process (and so the submission and all it starts); returns what it enforced."""
     import resource
 
     if sys.platform.startswith("linux"):
@@ -39,17 +50,32 @@ def _limit_child(memory_mb: int, pid_namespace: bool) -> None:
         except (OSError, AttributeError):
             pass
     # the evaluator is already gone (in bwrap's PID namespace, 1 is bwrap's init, our parent)
-    if os.getppid() == 1 and not pid_namespace:
+    if os.getppid() == 1 and not config.get("pid_namespace", False):
         os._exit(1)
-    limit = memory_mb * (1 << 20)
-    for what in (resource.RLIMIT_AS, resource.RLIMIT_CORE):
+    # A file written past the disk limit fails with EFBIG instead of killing us with SIGXFSZ,
+    # so that the submission's error line can name the limit.
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    limits = [
+        (resource.RLIMIT_AS, config["memory_mb"] << 20),
+        (resource.RLIMIT_CORE, 0),
+        (resource.RLIMIT_FSIZE, config["disk_mb"] << 20),
+    ]
+    # Only inside a user namespace does RLIMIT_NPROC count the submission's tasks alone
+    # (`ahtbench.sandbox.caps`); the parent asks for it only under bwrap.
+    nproc = config.get("nproc_rlimit", False) and _in_user_namespace()
+    if nproc:
+        limits.append((resource.RLIMIT_NPROC, config["max_processes"]))
+    for what, limit in limits:
         try:
-            resource.setrlimit(what, (0 if what == resource.RLIMIT_CORE else limit,) * 2)
+            resource.setrlimit(what, (limit, limit))
         except (ValueError, OSError):
-            pass
+            if what == resource.RLIMIT_NPROC:
+                nproc = False
+    return {"ready": True, "nproc_rlimit": nproc}
 
 
-def _describe(err: BaseException, path: Path, memory_mb: int) -> str:
+def _describe(err: BaseException, path: Path, config: dict) -> str:
+    import errno
     import traceback
 
     if isinstance(err, SystemExit):
@@ -60,7 +86,14 @@ def _describe(err: BaseException, path: Path, memory_mb: int) -> str:
     where = f" ({Path(frame.filename).name}:{frame.lineno})" if frame else ""
     text = str(err) or "(no message)"
     if isinstance(err, MemoryError):
-        text = f"out of memory (the sandbox allows {memory_mb} MiB of address space)"
+        text = f"out of memory (the sandbox allows {config['memory_mb']} MiB of address space)"
+    elif isinstance(err, OSError) and err.errno == errno.ENOSPC:
+        text = (
+            f"{text} (its /tmp, $HOME and working directory hold {config['disk_mb']} MiB "
+            "together: the --disk-limit)"
+        )
+    elif isinstance(err, OSError) and err.errno == errno.EFBIG:
+        text = f"{text} (no file it writes may pass {config['disk_mb']} MiB: the --disk-limit)"
     return f"raised {type(err).__name__}: {text}{where}"
 
 
@@ -80,7 +113,7 @@ def _child(config: dict) -> None:
     n_games = 0
     mapped = None
     phase = "start-up"
-    channel.write(write_fd, channel.JSON, b'{"ready": true}')
+    channel.write(write_fd, channel.JSON, json.dumps(config["enforced"]).encode())
     while True:
         try:
             tag, body = channel.read_message(read_fd)
@@ -128,7 +161,7 @@ def _child(config: dict) -> None:
                 # the loader's own complaint (no factory, bad checkpoint): already a sentence
                 channel.write(write_fd, channel.REFUSED, one_line(err).encode())
             else:
-                text = f"{phase} {_describe(err, path, config['memory_mb'])}"
+                text = f"{phase} {_describe(err, path, config)}"
                 channel.write(write_fd, channel.ERROR, one_line(text).encode())
 
 
@@ -144,7 +177,7 @@ def _seed_globals(seed: int) -> None:
 
 def main(argv: list[str]) -> None:
     config = json.loads(argv[0])
-    _limit_child(config["memory_mb"], config.get("pid_namespace", False))
+    config["enforced"] = _limit_child(config)
     _child(config)
     sys.stdout.flush()
     os._exit(0)

@@ -14,6 +14,8 @@ import numpy as np
 from ahtbench.errors import UserError
 from ahtbench.overcooked.engine import N_ACTIONS
 from ahtbench.rollout import InvalidActionError, validate_actions
+from ahtbench.sandbox import caps
+from ahtbench.sandbox.declared import check_declared_files
 from ahtbench.sandbox.inputs import shared_recorder
 from ahtbench.sandbox.limits import DEFAULT_LIMITS, Limits
 from ahtbench.sandbox.parent import Sandbox
@@ -27,6 +29,9 @@ class InProcessSandbox(Sandbox):
         self.submission = submission
         self.limits = limits
         self.isolation, self.warning = "none", None
+        check_declared_files(submission, limits.allowed_paths)  # the same rule at every level
+        self.process_cap = None
+        self.unenforced = caps.unenforced("none", None)
         self.time_used = 0.0
         self.inputs: set[str] = set()
         self._agents: dict[str, object] = {}

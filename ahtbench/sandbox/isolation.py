@@ -6,13 +6,15 @@
   limits of `Limits`; it has your user's rights over files and the network.
 * ``bwrap``: the same process inside bubblewrap (Linux, ``bwrap`` on PATH): a read-only view of
   only the Python environment, ahtbench itself, the submission's own folder and the files it
-  declares; a private tmpfs as working directory, $HOME and /tmp; no network; a new PID namespace
+  declares (inside that folder, `ahtbench.sandbox.declared`); one private tmpfs of --disk-limit
+  MiB as working directory, $HOME and /tmp; a read-only /dev; no network; a new PID namespace
   (it cannot see or signal the evaluator, and everything it starts dies with it); no capabilities;
   only the environment variables Python, numpy and torch read (`KEPT_ENVIRONMENT`).
 
 A submission declares extra files it reads with a module-level literal in its agent file,
-``AHTBENCH_FILES = ["../weights/policy.pt"]`` (paths relative to the agent file's folder), read
-without running the file (`ahtbench.submission.declared_files`).
+``AHTBENCH_FILES = ["weights/policy.pt"]`` (paths relative to the agent file's folder, inside it
+or a folder allowed with --allow-path), read without running the file
+(`ahtbench.submission.declared_files`).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import sysconfig
 from pathlib import Path
 
 from ahtbench.errors import UserError
+from ahtbench.sandbox import caps
 
 LEVELS = ("none", "process", "bwrap")
 AUTO = "auto"
@@ -155,13 +158,19 @@ def bwrap_prefix(
     package_root: Path,
     submission_folder: Path,
     declared: tuple[Path, ...],
-    memory_mb: int,
+    disk_mb: int,
     info_fd: int,
 ) -> list[str]:
-    """The ``bwrap ...`` arguments that go before the submission process's own command line."""
+    """The ``bwrap ...`` arguments that go before the submission process's own command line.
+
+    Args:
+        disk_mb: the size of the one tmpfs that is its /tmp, $HOME and working directory (where
+            bubblewrap has ``--size``; `ahtbench.sandbox.caps`).
+    """
     check_folder(submission_folder)
     args = [shutil.which("bwrap") or "bwrap", *_namespace_options()]
-    args += ["--size", str(memory_mb << 20), "--tmpfs", WORKDIR]
+    sized = caps.bwrap_sizes_tmpfs()
+    args += [*(["--size", str(disk_mb << 20)] if sized else []), "--tmpfs", WORKDIR]
     for link in ("bin", "lib", "lib32", "lib64", "sbin"):  # merged-/usr systems link these
         target = Path("/") / link
         if target.is_symlink():
@@ -172,7 +181,12 @@ def bwrap_prefix(
         args += ["--ro-bind", "/etc/ld.so.cache", "/etc/ld.so.cache"]
     for path in readable_paths(package_root, submission_folder, declared):
         args += ["--ro-bind", path, path]
-    args += ["--dev", "/dev", "--proc", "/proc", "--chdir", WORKDIR]
+    # bwrap's /dev is a tmpfs the submission could fill (/dev/shm, or /dev itself) without a
+    # limit: it becomes read-only, with a small sized tmpfs as /dev/shm where --size exists.
+    args += ["--dev", "/dev"]
+    if sized:
+        args += ["--size", str(min(caps.SHM_MB, disk_mb) << 20), "--tmpfs", "/dev/shm"]
+    args += ["--remount-ro", "/dev", "--proc", "/proc", "--chdir", WORKDIR]
     args += ["--setenv", "HOME", WORKDIR, "--setenv", "TMPDIR", WORKDIR, "--setenv", "PWD", WORKDIR]
     args += ["--info-fd", str(info_fd)]
     return args

@@ -32,7 +32,8 @@ import numpy as np
 from ahtbench.overcooked.engine import N_ACTIONS
 from ahtbench.overcooked.layouts import get_layout
 from ahtbench.overcooked.observe import observation_shape
-from ahtbench.sandbox import channel, isolation
+from ahtbench.sandbox import caps, channel, isolation
+from ahtbench.sandbox.declared import check_declared_files
 from ahtbench.sandbox.limits import DEFAULT_LIMITS, Limits
 from ahtbench.submission import Submission, SubmissionError, one_line
 
@@ -58,6 +59,10 @@ class Sandbox:
         self.submission = submission
         self.limits = limits
         self.isolation, self.warning = isolation.resolve(limits.isolation)
+        check_declared_files(submission, limits.allowed_paths)  # before anything of it runs
+        self.process_cap: str | None = None  # how --proc-limit holds: "cgroup", "rlimit", None
+        self.unenforced: list[str] = []  # the limits this sandbox cannot hold, in words
+        self._cap: caps.ProcessCap | None = None
         self.time_used = 0.0
         self.inputs: set[str] = set()
         self._loaded: set[str] = set()
@@ -98,12 +103,16 @@ class Sandbox:
             "write_fd": from_child_w,
             "mem_fd": self._mem_fd,
             "memory_mb": self.limits.memory_mb,
+            "disk_mb": self.limits.disk_mb,
+            "max_processes": self.limits.max_processes,
             "path": str(self.submission.path),
             "kind": self.submission.kind,
             "layouts": self.submission.layouts,
             "files": [str(f) for f in self.submission.files],
             "pid_namespace": self.isolation == "bwrap",
         }
+        self.process_cap = caps.process_cap(self.isolation)
+        config["nproc_rlimit"] = self.process_cap == "rlimit"
         command = [sys.executable, "-m", "ahtbench.sandbox", json.dumps(config)]
         fds = [to_child_r, from_child_w, self._mem_fd]
         info_r = None
@@ -116,10 +125,16 @@ class Sandbox:
                 package_root,
                 self.submission.path.parent,
                 self.submission.files,
-                self.limits.memory_mb,
+                self.limits.disk_mb,
                 info_w,
             )
             command = prefix + command
+        if self.process_cap == "cgroup":
+            try:
+                self._cap = caps.ProcessCap(self.limits.max_processes)
+                command = self._cap.wrap(command)
+            except OSError:  # e.g. the cgroup tree went read-only since the probe
+                self.process_cap = None
         try:
             self._proc = subprocess.Popen(
                 command,
@@ -136,6 +151,8 @@ class Sandbox:
                 if fd is not None:
                     os.close(fd)
             shutil.rmtree(self._workdir, ignore_errors=True)
+            if self._cap is not None:
+                self._cap.close()
             raise SubmissionError(
                 f"{self.submission.describe()}: cannot start its process ({err})"
             ) from None
@@ -150,7 +167,10 @@ class Sandbox:
         if info_r is not None:  # bwrap writes it before it starts the submission process
             self._namespace_pid = _read_child_pid(info_r)
         # Start-up runs only ahtbench's own code: it has a fixed limit and uses no budget.
-        self._reply("start-up", STARTUP_S, budgeted=False)
+        ready = self._reply("start-up", STARTUP_S, budgeted=False) or {}
+        if self.process_cap == "rlimit" and not ready.get("nproc_rlimit"):
+            self.process_cap = None  # e.g. a setuid bwrap without a user namespace
+        self.unenforced = caps.unenforced(self.isolation, self.process_cap)
 
     def _drain_output(self) -> None:
         """Read what the submission prints (keeping the tail) and kill it past the cap.
@@ -201,6 +221,9 @@ class Sandbox:
             # wait for that, so that nothing the submission started outlives the evaluation.
             _wait_exited(self._namespace_pid, _NAMESPACE_EXIT_S)
             self._namespace_pid = None
+        if self._cap is not None:  # kills whatever of it is left (at the process level, too)
+            self._cap.close()
+            self._cap = None
         self._closing = True
         self._drain.join(timeout=5)
         os.close(self._send_fd)
@@ -225,8 +248,23 @@ class Sandbox:
     # -- errors ----------------------------------------------------------------------------------
 
     def _fail(self, message: str) -> SubmissionError:
+        if self._at_process_limit():  # a refused fork explains many a later failure
+            message += (
+                f"; its processes and threads had reached the --proc-limit of "
+                f"{self.limits.max_processes}"
+            )
         self.close()
         return SubmissionError(f"{self.submission.describe()}: {message}")
+
+    def _at_process_limit(self) -> bool:
+        """Whether the submission's processes and threads have hit --proc-limit (the cgroup
+        counts refusals; under RLIMIT_NPROC its PID namespace is full)."""
+        if self._cap is not None:
+            return self._cap.reached()
+        if self.process_cap == "rlimit" and self._namespace_pid is not None:
+            pids = [self._namespace_pid, *_descendants(self._namespace_pid)]
+            return sum(_task_count(pid) for pid in pids) >= self.limits.max_processes
+        return False
 
     def _death(self, phase: str) -> SubmissionError:
         rc = None
@@ -423,6 +461,14 @@ def _wait_exited(pid: int, seconds: float) -> None:
         if stat.rsplit(")", 1)[1].split()[0] in ("Z", "X"):
             return
         time.sleep(0.01)
+
+
+def _task_count(pid: int) -> int:
+    """Threads of `pid` (0 where it is gone)."""
+    try:
+        return len(os.listdir(f"/proc/{pid}/task"))
+    except OSError:
+        return 0
 
 
 def _descendants(root: int) -> list[int]:
