@@ -236,9 +236,8 @@ class LimitCase:
 
 
 # A module-level beacon: if the agent file is ever imported, the listener hears of it.
-IMPORT_BEACON = "IMPORTED-" + "a41c"
-_READ_DECLARED = (
-    """
+IMPORT_BEACON = "IMPORTED-a41c"
+_READ_DECLARED = """
         found = []
         for p in AHTBENCH_FILES:
             try:
@@ -247,7 +246,6 @@ _READ_DECLARED = (
                 found.append(type(err).__name__)
         raise RuntimeError("read: " + "|".join(found))
         """
-)
 
 LIMIT_CASES = {
     "declare-absolute": LimitCase(

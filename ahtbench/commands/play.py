@@ -20,9 +20,7 @@ from ahtbench.rollout import play
 BUILTIN_PLAYERS = {"random": RandomAgent, "idle": IdleAgent}
 
 
-def make_player(
-    name: str, layout: str, stack: contextlib.ExitStack | None = None, limits=None
-):
+def make_player(name: str, layout: str, stack: contextlib.ExitStack | None = None, limits=None):
     """A player by name: a built-in (random, idle), an agent .py file or checkpoint .pt (played
     in the evaluator's sandbox with `limits`, closed with `stack`), or a partner id."""
     if name in BUILTIN_PLAYERS:
