@@ -277,7 +277,7 @@ def test_submission_reads_its_weights_from_a_sub_folder(tmp_path, level):
 def test_declared_file_outside_the_folder_is_refused_before_the_sandbox_starts(tmp_path, level):
     (tmp_path / "shared.txt").write_text("x")
     path = _reporting_agent(tmp_path, "1", top='AHTBENCH_FILES = ["../shared.txt"]')
-    with pytest.raises(SubmissionError, match="names .*shared.txt: a submission may declare only"):
+    with pytest.raises(SubmissionError, match="declare only files inside .* names .*shared.txt$"):
         Sandbox(inspect_submission(path), Limits(isolation=level))
 
 

@@ -32,9 +32,13 @@ def check_declared_files(submission: Submission, allowed: Iterable[str | Path] =
     for declared in submission.files:
         real = os.path.realpath(declared)
         if not any(_inside(real, root) for root in roots):
+            # the entry as the submission wrote it where it lies in its folder (a symlink)
+            entry = (
+                os.path.relpath(declared, folder) if _inside(str(declared), folder) else declared
+            )
             target = "" if real == str(declared) else f", which resolves to {real}"
             raise SubmissionError(
-                f"{submission.describe()}: {DECLARED_FILES} names {declared}{target}: a "
-                "submission may declare only files inside its own folder, or inside a folder "
-                "the evaluator allows with --allow-path DIR"
+                f"{submission.describe()}: a submission may declare only files inside its own "
+                "folder, or inside a folder the evaluator allows with --allow-path DIR; its "
+                f"{DECLARED_FILES} names {entry}{target}"
             )
