@@ -706,3 +706,14 @@ def test_a_ray_worker_plays_the_declared_files_from_its_copy_under_the_same_rule
     assert local.agent.files == (copy / "data" / "w.txt",)
     assert local.limits.allowed_paths == (str(copy),)
     check_declared_files(local.agent, local.limits.allowed_paths)  # and the worker's
+
+
+def test_cgroups_left_by_a_killed_evaluator_are_removed_and_live_ones_kept(tmp_path):
+    from ahtbench.sandbox import caps
+
+    dead = int(Path("/proc/sys/kernel/pid_max").read_text()) + 1  # no process has this PID
+    for name in (f"{dead}-0", f"{os.getpid()}-0", f"probe-{dead}", "other"):
+        (tmp_path / f"{caps.CGROUP_PREFIX}{name}").mkdir()
+    caps._remove_orphans(tmp_path)
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert left == [f"{caps.CGROUP_PREFIX}{os.getpid()}-0", f"{caps.CGROUP_PREFIX}other"]

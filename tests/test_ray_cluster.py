@@ -141,6 +141,32 @@ def test_evaluate_on_ray_equals_local_without_the_driver_files(loopback, local_r
     assert not ray.is_initialized(), "the backend closed this process's connection"
 
 
+def test_declared_files_in_an_allowed_folder_play_on_ray_from_the_workers_copy(
+    loopback, local_results, tmp_path
+):
+    # The checkpoints lie beside the submission's folder: declared, and allowed on the driver
+    # with --allow-path; each worker checks the same rule against its copy of them.
+    path = _submission(tmp_path)
+    (path.parent / "checkpoints").rename(tmp_path / "weights")
+    source = path.read_text().replace(
+        'Path(__file__).resolve().parent / "checkpoints"',
+        'Path(__file__).resolve().parent.parent / "weights"',
+    )
+    path.write_text('AHTBENCH_FILES = ["../weights"]\n' + source)
+    gone = tmp_path / "moved-away"
+    db = tmp_path / "ray.sqlite"
+    evaluate(
+        _config(path, db, TWO_LAYOUTS, loopback.ray, allow_path=(str(tmp_path / "weights"),)),
+        references=CHEAP_REFERENCES,
+        progress=Progress(start=lambda total: (tmp_path / "weights").rename(gone)),
+    )
+    played = [e[1:] for e in _episodes(db) if e[0] != "reference:circling"]
+    expected = [
+        e[1:] for e in local_results if e[2] in TWO_LAYOUTS and e[0] != "reference:circling"
+    ]
+    assert played and played == expected
+
+
 class _Interrupted(Exception):
     pass
 

@@ -18,6 +18,7 @@ import contextlib
 import functools
 import itertools
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -73,11 +74,22 @@ def pids_cgroup_parent() -> Path | None:
             continue
         try:
             if (probe / "pids.max").exists():  # v2: only where pids is in subtree_control
+                _remove_orphans(parent)
                 return parent
         finally:
             with contextlib.suppress(OSError):
                 probe.rmdir()
     return None
+
+
+def _remove_orphans(parent: Path) -> None:
+    """Remove the empty cgroups that evaluators killed before their cleanup left behind (named
+    after their PID; a live PID's are left alone, and a cgroup with tasks cannot be removed)."""
+    for cgroup in parent.glob(f"{CGROUP_PREFIX}*"):
+        named = re.fullmatch(rf"{CGROUP_PREFIX}(?:probe-)?(\d+)(?:-\d+)?", cgroup.name)
+        if named and not Path(f"/proc/{named[1]}").exists():
+            with contextlib.suppress(OSError):
+                cgroup.rmdir()
 
 
 def _kernel_counts_nproc_per_namespace() -> bool:
