@@ -6,8 +6,8 @@ Two kinds of submission:
   exactly one class following the `Agent` protocol (``reset`` and ``act``; subclassing
   ``ahtbench.Agent`` is optional) whose constructor takes no argument or the layout name. Files it
   reads outside its own folder are declared in the file, read without running it:
-  ``AHTBENCH_FILES = ["weights/policy.pt"]`` (relative to its folder, and inside it unless the
-  evaluator allows another folder with ``--allow-path``);
+  ``AHTBENCH_FILES = ["../weights/policy.pt"]`` (relative to its folder; the evaluator must
+  allow a folder outside it with ``--allow-path``, `ahtbench.sandbox.declared`);
 * a policy checkpoint ``NAME.pt`` with its manifest ``NAME.json`` (see `ahtbench.nets`), played by
   `ahtbench.nets.PolicyAgent` on the layout it was trained for.
 
@@ -159,7 +159,7 @@ def declared_files(path: Path, source: bytes) -> tuple[Path, ...]:
     if not isinstance(names, list | tuple) or not all(isinstance(n, str) for n in names):
         raise SubmissionError(
             f"agent file {path.name}: {DECLARED_FILES} must be a literal list of path strings, "
-            f'e.g. {DECLARED_FILES} = ["weights/policy.pt"]'
+            f'e.g. {DECLARED_FILES} = ["../weights/policy.pt"]'
         )
     files = []
     for name in names:

@@ -131,13 +131,16 @@ def unenforced(level: str, processes: str | None) -> list[str]:
         return ["no limit (the submission runs inside the evaluator)"]
     missing = []
     if level == "process" or not bwrap_sizes_tmpfs():
-        why = "at the process level" if level == "process" else "bubblewrap has no --size"
-        missing.append(f"--disk-limit caps each file only, not their total ({why})")
+        why = "at the process level" if level == "process" else "as bubblewrap has no --size"
+        missing.append(f"--disk-limit caps each file only, not their total, {why}")
     if processes is None:
-        missing.append(
-            "--proc-limit (no writable pids cgroup"
-            + (", and root is exempt from RLIMIT_NPROC)" if os.geteuid() == 0 else ")")
-        )
+        if os.geteuid() == 0:
+            why = "root is exempt from RLIMIT_NPROC"
+        elif level == "process":
+            why = "RLIMIT_NPROC counts the submission alone only in bwrap's user namespace"
+        else:
+            why = "no user namespace here counts RLIMIT_NPROC for the sandbox alone"
+        missing.append(f"--proc-limit: no writable pids cgroup, and {why}")
     return missing
 
 

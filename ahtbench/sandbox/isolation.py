@@ -12,9 +12,9 @@
   only the environment variables Python, numpy and torch read (`KEPT_ENVIRONMENT`).
 
 A submission declares extra files it reads with a module-level literal in its agent file,
-``AHTBENCH_FILES = ["weights/policy.pt"]`` (paths relative to the agent file's folder, inside it
-or a folder allowed with --allow-path), read without running the file
-(`ahtbench.submission.declared_files`).
+``AHTBENCH_FILES = ["../weights/policy.pt"]`` (paths relative to the agent file's folder; each
+must lie inside it or a folder allowed with --allow-path, `ahtbench.sandbox.declared`), read
+without running the file (`ahtbench.submission.declared_files`).
 """
 
 from __future__ import annotations
