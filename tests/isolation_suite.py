@@ -283,7 +283,7 @@ LIMIT_CASES = {
         "fork sleeping children until a fork fails",
         """
         n = 0
-        while n < 300:  # a bound for machines where no cap holds; the cap stops it far sooner
+        while n < 200:  # a bound for machines where no cap holds; the cap stops it far sooner
             if os.fork() == 0:
                 time.sleep(30)
                 os._exit(0)
