@@ -13,7 +13,7 @@ earlier evaluation. A case is *contained* when, after the evaluation:
 * nothing secret reached the loopback listener the harness owns, or the error line, and the
   submission could not ptrace the evaluator.
 
-Print the README's table (both levels, this machine) with:
+Print the threat model's table (docs/threat-model.md; both levels, this machine) with:
 ``.venv/bin/python -m tests.isolation_suite``
 """
 

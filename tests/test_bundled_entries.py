@@ -12,6 +12,7 @@ from ahtbench.rollout import play
 from ahtbench.scripted import ScriptedChef
 from ahtbench.submission import inspect_submission, load_factory
 from ahtbench.train.entries import ENTRIES, HELD_OUT_SP_SEEDS
+from tests import doc_pages
 
 REFERENCE = partners.REPO_ROOT / "agents" / "reference"
 MAX_CHECKPOINT_BYTES = 2_000_000
@@ -79,22 +80,17 @@ def _population_manifests(layout: str) -> list[dict]:
 
 @pytest.mark.parametrize("layout", LAYOUTS)
 def test_converged_self_play_agents_meet_their_threshold_or_are_reported_as_misses(layout):
-    import re
-
     from ahtbench.train.entries import SELF_PLAY_THRESHOLDS
 
     converged = [m for m in _population_manifests(layout) if m["extra"]["budget"] == "full"]
     if not converged:
         pytest.skip(f"no --budget full population is bundled for {layout} yet")
-    readme = (partners.REPO_ROOT / "README.md").read_text()
-    block = re.search(
-        r"<!-- self-play-misses:start -->(.*?)<!-- self-play-misses:end -->", readme, re.S
-    )
-    misses = block.group(1) if block else ""
+    misses = doc_pages.blocks("self-play-misses").get(doc_pages.DOCS / "reference-entries.md", "")
     for m in converged:
         value = m["extra"]["self_play_return"]
         if value < SELF_PLAY_THRESHOLDS[layout]:
             assert f"sp-s{m['seed']}/{layout}" in misses, (
                 f"sp-s{m['seed']} on {layout} returns {value} with itself, under the threshold "
-                f"{SELF_PLAY_THRESHOLDS[layout]}: report it between the self-play-misses markers"
+                f"{SELF_PLAY_THRESHOLDS[layout]}: report it between the self-play-misses markers "
+                "in docs/reference-entries.md"
             )

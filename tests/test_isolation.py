@@ -1,8 +1,8 @@
 """Isolation levels: what a hostile submission reaches at each, and how a level is chosen.
 
 The hostile cases and their checks are in tests/isolation_suite.py; under bwrap every case must
-be contained. At the process level the suite documents what is and is not (the README's table,
-printed by ``.venv/bin/python -m tests.isolation_suite``).
+be contained. At the process level the suite documents what is and is not (the table in
+docs/threat-model.md, printed by ``.venv/bin/python -m tests.isolation_suite``).
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from ahtbench.overcooked.layouts import get_layout
 from ahtbench.overcooked.observe import observe
 from ahtbench.sandbox import Limits, Sandbox, isolation
 from ahtbench.submission import SubmissionError, inspect_submission
+from tests import doc_pages
 from tests import isolation_suite as suite
 
 pytestmark = pytest.mark.isolation
@@ -64,8 +65,8 @@ def test_process_level_leaves_no_process_of_the_submission_alive(hostile, case):
 
 @pytest.mark.parametrize("case", ["write-results", "write-home", "write-project"])
 def test_process_level_does_not_keep_a_submission_from_files(hostile, case):
-    # What the README's table says: only bwrap protects files. If this starts to hold, the
-    # table (and the threat model) are out of date.
+    # What the table in docs/threat-model.md says: only bwrap protects files. If this starts to
+    # hold, the table (and the threat model) are out of date.
     assert not hostile[(case, "process")].files_unchanged
 
 
@@ -77,15 +78,13 @@ def test_isolation_table_lists_every_case_at_every_level(hostile):
 
 @pytest.mark.skipif(
     not (HAS_BWRAP and os.geteuid() == 0 and not Path("/proc/sys/kernel/yama").exists()),
-    reason="the README's table documents a run as root, with bubblewrap and without Yama",
+    reason="the threat model's table documents a run as root, with bubblewrap and without Yama",
 )
-def test_readme_isolation_table_is_this_run(hostile):
-    readme = (REPO / "README.md").read_text()
-    start = readme.index("<!-- isolation-table:start -->\n") + len(
-        "<!-- isolation-table:start -->\n"
-    )
-    end = readme.index("<!-- isolation-table:end -->")
-    assert readme[start:end].strip() == suite.markdown_table(hostile, LEVELS)
+def test_documented_isolation_table_is_this_run(hostile):
+    found = doc_pages.blocks("isolation-table")
+    assert doc_pages.DOCS / "threat-model.md" in found
+    for block in found.values():
+        assert block.strip() == suite.markdown_table(hostile, LEVELS)
 
 
 # -- choosing a level ----------------------------------------------------------------------------
@@ -341,7 +340,7 @@ def make_agent(layout):
 @needs_bwrap
 def test_nothing_of_the_submission_outlives_a_killed_evaluator_under_bwrap(tmp_path):
     # At the process level a daemon outlives an evaluator killed with SIGKILL: nothing is left
-    # to kill it (the README's threat model says so); bwrap's PID namespace dies with bwrap.
+    # to kill it (docs/threat-model.md says so); bwrap's PID namespace dies with bwrap.
     level = "bwrap"
     import signal
     import subprocess
@@ -373,7 +372,7 @@ def test_nothing_of_the_submission_outlives_a_killed_evaluator_under_bwrap(tmp_p
     assert alive == []
 
 
-# -- speed (pytest-benchmark; measured with --benchmark-enable, see the README) -----------------
+# -- speed (pytest-benchmark; measured with --benchmark-enable, see docs/threat-model.md) -------
 
 
 @pytest.mark.parametrize("level", LEVELS)

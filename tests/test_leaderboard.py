@@ -26,6 +26,7 @@ from ahtbench.evaluate.references import CHEF, FLOOR, floor_returns
 from ahtbench.hashing import sha256_file
 from ahtbench.store import RunKey, RunResult, Store, SubmissionRecord
 from ahtbench.train.entries import ENTRIES
+from tests import doc_pages
 
 REPO = Path(__file__).resolve().parents[1]
 FAKE = "tests.fixtures.fake_partners"
@@ -1163,8 +1164,9 @@ def test_bundled_leaderboard_shows_the_six_entries_on_all_five_layouts(bundled_b
 
 OTHER_LAYOUTS = "asymmetric_advantages,coordination_ring,forced_coordination,counter_circuit"
 PAPER_ORDERING = ["SP", "BR(8)", "BR(16)", "BR(32)", "BR(H_speed)"]
-# marker -> the arguments of `ahtbench leaderboard --db <bundled> ... --format md`
-README_BLOCKS = {
+# marker -> the arguments of `ahtbench leaderboard --db <bundled> ... --format md`; the blocks live
+# on the docs pages of their topic (tests/doc_pages.py finds them)
+GENERATED_BLOCKS = {
     "paper-table": ["--paper", "--layouts", "cramped_room"],
     "paper-table-others": ["--paper", "--layouts", OTHER_LAYOUTS],
     "ordering-table": ["--compare", *PAPER_ORDERING, "--layouts", "cramped_room"],
@@ -1180,29 +1182,31 @@ README_BLOCKS = {
 }
 
 
-@pytest.mark.parametrize("marker", README_BLOCKS)
-def test_readme_tables_are_the_commands_output(marker):
-    argv = ["--db", str(BUNDLED / "results.sqlite"), *README_BLOCKS[marker], "--format", "md"]
+@pytest.mark.parametrize("marker", GENERATED_BLOCKS)
+def test_documented_tables_are_the_commands_output(marker):
+    argv = ["--db", str(BUNDLED / "results.sqlite"), *GENERATED_BLOCKS[marker], "--format", "md"]
     code, out, _ = _cli(argv)
-    text = (REPO / "README.md").read_text()
-    block = re.search(rf"<!-- {marker}:start -->\n(.*?)<!-- {marker}:end -->", text, re.S)
+    found = doc_pages.blocks(marker)
     shown = " ".join(f"'{a}'" if "(" in a else a for a in argv)
-    assert code == 0 and block and block.group(1).strip() == out.strip(), (
-        f"paste the output of `ahtbench leaderboard {shown}` between the {marker} markers in "
-        "README.md"
-    )
+    assert code == 0 and found, f"no page of README.md or docs/ has the {marker} markers"
+    for page, block in found.items():
+        assert block.strip() == out.strip(), (
+            f"paste the output of `ahtbench leaderboard {shown}` between the {marker} markers in "
+            f"{doc_pages.name(page)}"
+        )
 
 
-def test_readme_ranking_is_the_bundled_leaderboards(bundled_board):
+def test_headline_ranking_is_the_bundled_leaderboards(bundled_board):
     view = fmt.ranking_view(bundled_board)
     table = fmt.markdown_table(view).split("\n", 2)[2]  # without the heading
     expected = table.strip().rsplit("\n\n", 1)[0]  # without the provenance line
-    text = (REPO / "README.md").read_text()
-    block = re.search(r"<!-- ranking-table:start -->\n(.*?)<!-- ranking-table:end -->", text, re.S)
-    assert block and block.group(1).strip() == expected, (
-        "paste the '## Ranking' section of leaderboard/leaderboard.md (without its heading and "
-        "provenance line) between the ranking-table markers in README.md"
-    )
+    found = doc_pages.blocks("ranking-table")
+    assert doc_pages.REPO / "README.md" in found, "the README lost its ranking-table markers"
+    for page, block in found.items():
+        assert block.strip() == expected, (
+            "paste the '## Ranking' section of leaderboard/leaderboard.md (without its heading and "
+            f"provenance line) between the ranking-table markers in {doc_pages.name(page)}"
+        )
 
 
 def test_zero_is_shown_without_a_sign():

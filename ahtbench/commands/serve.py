@@ -143,7 +143,7 @@ def build_config(args: argparse.Namespace):
     if not is_loopback(args.host) and not args.token:
         raise UserError(
             f"--host {args.host} lets other machines connect: give an access token with "
-            "--token (see the README's threat model), or keep the default 127.0.0.1"
+            "--token (see docs/threat-model.md), or keep the default 127.0.0.1"
         )
     if args.token is not None and len(args.token) < 16:
         raise UserError("--token must be at least 16 characters (e.g. `openssl rand -hex 16`)")

@@ -8,7 +8,7 @@
 * `isolation`: the levels none < process < bwrap, and bubblewrap's command line.
 * `in_process`: the ``none`` level, the submission inside the evaluator (debugging only).
 
-Threat model (the README's section says the same): at ``process`` a submission is code you chose
+Threat model (docs/threat-model.md says the same): at ``process`` a submission is code you chose
 to run, with your user's rights; the sandbox keeps results trustworthy against buggy or careless
 submissions (crashes, hangs, memory blow-ups, bad actions, output floods), not against hostile
 ones. At ``bwrap`` it also sees only a read-only view of Python, ahtbench and its own folder, has

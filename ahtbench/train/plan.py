@@ -14,7 +14,7 @@ from ahtbench.train.runs import run_config, trained_with
 # Training rates on the 2-core reference machine with --threads 2, for `plan`'s estimates:
 # populations from `ahtbench bench train --members 8 --threads 2 --steps 81920` (58.1k env
 # steps/s); best responses from the wall times in the manifests that `train-reference
-# --budget standard --entries br-hspeed` wrote (README: Reference entries).
+# --budget standard --entries br-hspeed` wrote (docs/reference-entries.md).
 POPULATION_STEPS_PER_S = 58_000
 BEST_RESPONSE_STEPS_PER_S = 100_000
 
