@@ -10,10 +10,10 @@ import argparse
 import importlib
 import sys
 
-from rich.console import Console
 from rich.markup import escape
 
 from ahtbench import __version__
+from ahtbench.commands.output import console
 from ahtbench.errors import UserError
 
 COMMAND_MODULES = (
@@ -49,12 +49,12 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.run(args) or 0)
     except UserError as err:
         # escaped: a message may name an extra in brackets, e.g. 'ahtbench[ray]'
-        Console(stderr=True).print(
+        console(stderr=True).print(
             f"[bold red]error:[/] {escape(str(err))}", highlight=False, soft_wrap=True
         )
         return 2
     except KeyboardInterrupt:
-        Console(stderr=True).print("[yellow]interrupted[/]")
+        console(stderr=True).print("[yellow]interrupted[/]")
         return 130
 
 

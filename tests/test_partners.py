@@ -280,6 +280,7 @@ def test_partners_list_json_applies_every_filter(capsys):
                 "--category",
                 "delayed",
                 "--json",
+                "-",
             ]
         )
         == 0

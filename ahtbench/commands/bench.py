@@ -3,15 +3,14 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 from pathlib import Path
 
-from rich.console import Console
 from rich.table import Table
 
 from ahtbench import bench
+from ahtbench.commands import output
 from ahtbench.overcooked.layouts import get_layout
 
 
@@ -38,7 +37,7 @@ def register(subparsers) -> None:
         help="also time JaxMARL 0.2.0's jit(vmap(step)) and jit(vmap(step_env)) in lax.scan "
         "on the same machine (needs the parity extra)",
     )
-    env.add_argument("--json", type=Path, metavar="PATH", help="write the figures as JSON")
+    output.add_json_option(env, "the figures")
     env.set_defaults(run=run_env)
 
     tr = kinds.add_parser(
@@ -75,7 +74,7 @@ def register(subparsers) -> None:
         f"does (repeatable): {', '.join(RECIPE_FIELDS)}; e.g. --set shaped_reward_fraction=1.0 "
         "(counter_circuit's full recipe)",
     )
-    tr.add_argument("--json", type=Path, metavar="PATH", help="write the figures as JSON")
+    output.add_json_option(tr, "the figures")
     tr.set_defaults(run=run_train)
 
     ev = kinds.add_parser(
@@ -102,7 +101,7 @@ def register(subparsers) -> None:
         metavar="LEVEL",
         help="the submission's isolation level, as in evaluate (default: auto)",
     )
-    ev.add_argument("--json", type=Path, metavar="PATH", help="write the figures as JSON")
+    output.add_json_option(ev, "the figures")
     ev.add_argument(
         "--bundled",
         type=Path,
@@ -119,7 +118,7 @@ def run_env(args: argparse.Namespace) -> int:
     if args.batch < 1 or args.steps < 1:
         raise UserError("--batch and --steps must be positive")
     layout = get_layout(args.layout)
-    console = Console()
+    console = output.report_console(args.json)
     with console.status(f"stepping {args.batch} games of {layout.name} for {args.steps} steps"):
         ours = bench.bench_env(layout, args.batch, args.steps, args.seed)
     result = dict(ours)
@@ -153,8 +152,7 @@ def run_env(args: argparse.Namespace) -> int:
             f"speed-up over JaxMARL's faster variant: {result['speedup_vs_jaxmarl']:.2f}x"
         )
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=2) + "\n")
+        output.write_json(args.json, result)
     return 0
 
 
@@ -235,7 +233,7 @@ def run_train(args: argparse.Namespace) -> int:
         **shape,
         **changes,
     )
-    console = Console()
+    console = output.report_console(args.json)
     with console.status(f"training self-play PPO for {config.updates} updates"):
         result = train(config, members=args.members)
     returns = [r["episode_return"] for r in result.curve if not math.isnan(r["episode_return"])]
@@ -280,8 +278,7 @@ def run_train(args: argparse.Namespace) -> int:
         highlight=False,
     )
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(figures, indent=2) + "\n")
+        output.write_json(args.json, figures)
     return 0
 
 
@@ -304,7 +301,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
         raise UserError("--episodes and --workers must be positive")
     if args.bundled is not None and not args.bundled.is_file():
         raise UserError(f"--bundled {args.bundled}: no such results file")
-    console = Console()
+    console = output.report_console(args.json)
     with tempfile.TemporaryDirectory(prefix="ahtbench-bench-") as tmp:
         with console.status("evaluating the bundled MLP policy on all five layouts, twice"):
             figures = bench.bench_evaluate(
@@ -337,6 +334,5 @@ def run_evaluate(args: argparse.Namespace) -> int:
         split.add_row(label, f"{seconds:.2f}", f"{seconds / total:.0%}")
     console.print(split)
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(figures, indent=2) + "\n")
+        output.write_json(args.json, figures)
     return 0

@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 from pathlib import Path
 
-from rich.console import Console
 from rich.table import Table
 
 from ahtbench import humandata
+from ahtbench.commands import output
 from ahtbench.evaluate.config import DEFAULT_DB
 
 
@@ -39,7 +38,7 @@ def register(subparsers) -> None:
         description="Step every recorded state with its recorded joint action "
         "and compare with the recorded next state, per layout and split.",
     )
-    c.add_argument("--json", type=Path, metavar="PATH", help="also write the results as JSON")
+    output.add_json_option(c, "the results")
     c.add_argument("--markdown", action="store_true", help="print a Markdown table instead")
     c.set_defaults(run=run_check)
     e = sub.add_parser(
@@ -79,7 +78,7 @@ def register(subparsers) -> None:
 
 
 def run_fetch(args: argparse.Namespace) -> int:
-    console = Console()
+    console = output.console()
     paths = humandata.fetch(log=lambda line: console.print(line, highlight=False), force=args.force)
     for split, path in paths.items():
         console.print(
@@ -117,9 +116,9 @@ def run_check(args: argparse.Namespace) -> int:
     ]
     if args.json:
         out = [{**dataclasses.asdict(r), "agreement": r.agreement} for r in results]
-        args.json.write_text(json.dumps(out, indent=2) + "\n")
+        output.write_json(args.json, out)
     if args.markdown:
-        print(markdown_table(columns, rows))
+        print(markdown_table(columns, rows), file=output.report_file(args.json))
         return 0
     table = Table(
         title="Replay of the human games through ahtbench's engine (mismatching "
@@ -129,10 +128,7 @@ def run_check(args: argparse.Namespace) -> int:
         table.add_column(col, justify="left" if col in ("split", "layout") else "right")
     for row in rows:
         table.add_row(*row)
-    console = Console()
-    if not console.is_terminal:
-        console = Console(width=160)
-    console.print(table)
+    output.report_console(args.json).print(table)
     return 0
 
 

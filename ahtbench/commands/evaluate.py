@@ -8,7 +8,6 @@ import time
 import typing
 
 from rich import box
-from rich.console import Console
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
@@ -21,6 +20,7 @@ from rich.progress import Progress as RichProgress
 from rich.table import Table
 from rich.text import Text
 
+from ahtbench.commands import output
 from ahtbench.commands.options import add_list_option
 from ahtbench.evaluate import EvalConfig, Evaluation, Progress, evaluate
 
@@ -46,6 +46,8 @@ def register(subparsers) -> None:
             p.add_argument("path", metavar="PATH", help=help_text)
         elif f.name == "layouts":
             add_list_option(p, "--layouts", metavar="LAYOUT", help=help_text)
+        elif f.name == "json":
+            output.add_json_option(p, "the summary")
         elif hints[f.name] is bool:
             p.add_argument(f"--{f.name}", action="store_true", help=help_text)
         else:
@@ -80,8 +82,11 @@ class _EpisodesPerSecond(ProgressColumn):
 
 def run(args: argparse.Namespace) -> int:
     config = config_from_args(args)
-    err = Console(stderr=True)
-    out = Console()
+    json_to_stdout = output.json_to_stdout(config.json)
+    if json_to_stdout:  # written here, after the tables, rather than as a file named '-'
+        config = dataclasses.replace(config, json=None)
+    err = output.console(stderr=True)
+    out = output.report_console(args.json)
     columns = (
         TextColumn("[progress.description]{task.description}"),
         BarColumn(),
@@ -117,6 +122,8 @@ def run(args: argparse.Namespace) -> int:
         f"results in {config.db}" + (f", summary in {config.json}" if config.json else ""),
         highlight=False,
     )
+    if json_to_stdout:
+        output.write_json(output.STDOUT, evaluation.summary)
     return 0
 
 

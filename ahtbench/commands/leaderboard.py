@@ -4,7 +4,8 @@ agents, or refresh the bundled leaderboard in leaderboard/."""
 from __future__ import annotations
 
 import argparse
-import sys
+import csv
+import io
 from pathlib import Path
 
 from rich.console import Console
@@ -13,6 +14,7 @@ from ahtbench import leaderboard as lb
 from ahtbench import leaderboard_formats as fmt
 from ahtbench import stats
 from ahtbench.backends import add_backend_arguments, backend_from_args
+from ahtbench.commands import output
 from ahtbench.commands.options import add_list_option
 from ahtbench.errors import UserError
 
@@ -125,12 +127,13 @@ def register(subparsers) -> None:
         "--registry", metavar="MODULE", help="partner registry module (default: ahtbench.partners)"
     )
     add_backend_arguments(refresh)
+    output.add_json_option(p, "the table shown (its rows as in the csv format, its notes)")
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    out = Console(width=None if sys.stdout.isatty() else 240, soft_wrap=False)
-    err = Console(stderr=True)
+    out = output.report_console(args.json)
+    err = output.console(stderr=True)
     formats = args.format or (["md", "csv", "html"] if args.refresh else ["terminal"])
     out_dir = Path(args.out) if args.out else (lb.BUNDLED_DIR if args.refresh else None)
     if args.refresh:
@@ -149,22 +152,23 @@ def run(args: argparse.Namespace) -> int:
 
         study = report.study_report(paths, None if args.human == "*" else args.human)
         view, csv_text = report.study_view(study), report.study_csv(study)
-        return _emit_single(view, csv_text, formats, out_dir, out, err)
+        return _emit_single(view, csv_text, formats, out_dir, out, err, args.json)
     results = lb.load_results(paths)
 
     if args.compare and len(args.compare) != 2:  # an ordering (compare_chain refuses one name)
         chain = lb.compare_chain(results, args.compare, args.layouts, args.categories)
         paper = lb.paper_table(results, chain[0].layouts, args.entries)
         view = fmt.chain_view(chain, paper)
-        return _emit_single(view, fmt.chain_csv(chain), formats, out_dir, out, err)
+        return _emit_single(view, fmt.chain_csv(chain), formats, out_dir, out, err, args.json)
     if args.compare:
         cmp = lb.compare(results, *args.compare, args.layouts, args.categories)
         view = fmt.comparison_view(cmp)
-        return _emit_single(view, fmt.comparison_csv(cmp), formats, out_dir, out, err)
+        csv_text = fmt.comparison_csv(cmp)
+        return _emit_single(view, csv_text, formats, out_dir, out, err, args.json)
     if args.paper:
         paper = lb.paper_table(results, args.layouts, args.entries)
         view = fmt.paper_view(paper)
-        return _emit_single(view, fmt.paper_csv(paper), formats, out_dir, out, err)
+        return _emit_single(view, fmt.paper_csv(paper), formats, out_dir, out, err, args.json)
 
     board = lb.leaderboard(results, args.layouts, args.categories, ci=args.ci)
     needs_paper = any(f != "terminal" for f in formats)
@@ -172,6 +176,8 @@ def run(args: argparse.Namespace) -> int:
     curves = lb.learning_curves(board.layouts, args.entries) if needs_paper else {}
     if "terminal" in formats:
         out.print(fmt.rich_table(fmt.ranking_view(board)))
+    if args.json:
+        _write_json(args.json, fmt.ranking_view(board), fmt.ranking_csv(board))
     if out_dir is not None:
         files = fmt.leaderboard_files(board, paper, curves, formats)
         _report(fmt.write_outputs(files, out_dir), out_dir, err)
@@ -184,7 +190,7 @@ def run(args: argparse.Namespace) -> int:
     }
     for f in formats:
         if f in text:
-            sys.stdout.write(text[f]())
+            output.report_file(args.json).write(text[f]())
     return 0
 
 
@@ -232,17 +238,43 @@ def _refresh(plan: lb.RefreshPlan, db: Path, args: argparse.Namespace, err: Cons
     lb.compact(db)
 
 
-def _emit_single(view, csv_text: str, formats, out_dir: Path | None, out, err) -> int:
+def _emit_single(view, csv_text: str, formats, out_dir: Path | None, out, err, json_path) -> int:
     if "terminal" in formats:
         out.print(fmt.rich_table(view))
+    if json_path:
+        _write_json(json_path, view, csv_text)
     if out_dir is not None:
         files = fmt.single_view_files(view, csv_text, formats)
         _report(fmt.write_outputs(files, out_dir), out_dir, err)
         return 0
     for f in formats:
         for body in fmt.single_view_files(view, csv_text, [f]).values():
-            sys.stdout.write(body)
+            output.report_file(json_path).write(body)
     return 0
+
+
+# Columns that name things: kept as text even where a name looks like a number.
+_NAME_COLUMNS = frozenset("name fingerprint partner_id entry label a b earlier later".split())
+
+
+def _write_json(path: str, view, csv_text: str) -> None:
+    """The shown table for machines: its csv rows (numbers as numbers, '' as null) and notes."""
+    rows = [
+        {k: v if k in _NAME_COLUMNS else _csv_value(v) for k, v in record.items()}
+        for record in csv.DictReader(io.StringIO(csv_text))
+    ]
+    output.write_json(path, {"title": view.title, "rows": rows, "notes": list(view.notes)})
+
+
+def _csv_value(text: str) -> int | float | str | None:
+    if text == "":
+        return None
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
 
 
 def _report(paths: list[Path], out_dir: Path, err: Console) -> None:

@@ -4,17 +4,16 @@ from __future__ import annotations
 
 import argparse
 import fnmatch
-import json
 from pathlib import Path
 
 import numpy as np
 from rich import box
-from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from ahtbench import partners, stats
 from ahtbench.backends import add_backend_arguments, backend_from_args
+from ahtbench.commands import output
 from ahtbench.errors import UserError
 from ahtbench.overcooked.layouts import LAYOUTS, get_layout
 from ahtbench.partners import Category, Split
@@ -41,7 +40,7 @@ def register(subparsers) -> None:
     ls.add_argument("--layout", help="only partners on this layout")
     ls.add_argument("--split", choices=[s.value for s in Split], help="only this split")
     ls.add_argument("--category", choices=[c.value for c in Category], help="only this category")
-    ls.add_argument("--json", action="store_true", help="print the specs as JSON")
+    output.add_json_option(ls, "the specs")
     ls.set_defaults(run=run_list)
 
     show = sub.add_parser(
@@ -58,6 +57,7 @@ def register(subparsers) -> None:
         help=f"episodes per seat (default: {SHOW_EPISODES})",
     )
     show.add_argument("--seed", type=int, default=0, help="game seed (default: 0)")
+    output.add_json_option(show, "the spec and the returns with the chef")
     show.set_defaults(run=run_show)
 
     cross = sub.add_parser(
@@ -87,7 +87,7 @@ def register(subparsers) -> None:
         "--backend ray (default: 1)",
     )
     add_backend_arguments(cross)
-    cross.add_argument("--json", type=Path, metavar="PATH", help="write the matrix as JSON")
+    output.add_json_option(cross, "the matrix")
     cross.add_argument("--csv", type=Path, metavar="PATH", help="write the matrix as CSV")
     cross.set_defaults(run=run_crossplay)
 
@@ -109,7 +109,7 @@ def register(subparsers) -> None:
         help="results files, merged (default: as `ahtbench leaderboard`: the bundled "
         "leaderboard/results.sqlite plus results/ahtbench.sqlite where it exists)",
     )
-    audit.add_argument("--json", type=Path, metavar="PATH", help="also write the audit as JSON")
+    output.add_json_option(audit, "the audit")
     audit.set_defaults(run=run_audit)
 
 
@@ -129,9 +129,8 @@ def _params_text(spec: partners.PartnerSpec) -> str:
 def run_list(args: argparse.Namespace) -> int:
     specs = partners.select(_layout_name(args.layout), args.split, args.category)
     if args.json:
-        print(json.dumps([s.to_dict() for s in specs], indent=2))
-        return 0
-    console = Console()
+        output.write_json(args.json, [s.to_dict() for s in specs])
+    console = output.report_console(args.json)
     # Long ids fold rather than being cut, so they stay whole; descriptions only where they fit.
     described = console.width >= 140
     table = Table(
@@ -152,9 +151,13 @@ def run_list(args: argparse.Namespace) -> int:
     return 0
 
 
+def _half_ci(returns: np.ndarray) -> float:
+    """Half the width of the normal 95% CI of the mean (0 for one episode)."""
+    return float(1.96 * returns.std(ddof=1) / np.sqrt(len(returns))) if len(returns) > 1 else 0.0
+
+
 def _mean_ci(returns: np.ndarray) -> str:
-    half = 1.96 * returns.std(ddof=1) / np.sqrt(len(returns)) if len(returns) > 1 else 0.0
-    return f"{returns.mean():.1f} ± {half:.1f}"
+    return f"{returns.mean():.1f} ± {_half_ci(returns):.1f}"
 
 
 def run_show(args: argparse.Namespace) -> int:
@@ -163,7 +166,7 @@ def run_show(args: argparse.Namespace) -> int:
     if args.episodes < 1:
         raise UserError("--episodes must be at least 1")
     spec = partners.get_spec(args.id)
-    console = Console()
+    console = output.report_console(args.json)
     table = Table(show_header=False, title=spec.id)
     for key, value in spec.to_dict().items():
         if key == "params":
@@ -180,6 +183,13 @@ def run_show(args: argparse.Namespace) -> int:
         highlight=False,
         soft_wrap=True,
     )
+    if args.json:
+        seats = {
+            f"partner_in_seat_{seat}": {"mean": float(r.mean()), "ci95_half_width": _half_ci(r)}
+            for seat, r in ((0, first), (1, second))
+        }
+        payload = {"spec": spec.to_dict(), "with": chef.id, "episodes": args.episodes}
+        output.write_json(args.json, {**payload, "seed": args.seed, **seats})
     return 0
 
 
@@ -198,7 +208,7 @@ def run_crossplay(args: argparse.Namespace) -> int:
         raise UserError(
             f"no partner on {layout} matches {args.partners!r}; see `ahtbench partners list`"
         )
-    console = Console()
+    console = output.report_console(args.json)
     progress = Progress(
         TextColumn("{task.description}"),
         BarColumn(),
@@ -228,7 +238,7 @@ def run_crossplay(args: argparse.Namespace) -> int:
             "seed": args.seed,
             "pairs": frame.to_dict(orient="records"),
         }
-        args.json.write_text(json.dumps(payload, indent=2))
+        output.write_json(args.json, payload)
 
     table = Table(
         title=f"cross-play on {layout}: mean return over {len(ids)} partners, "
@@ -254,7 +264,7 @@ def run_crossplay(args: argparse.Namespace) -> int:
         )
     console.print(table)
     for path in (args.csv, args.json):
-        if path:
+        if path and not output.json_to_stdout(path):
             console.print(f"wrote {path}")
     return 0
 
@@ -277,9 +287,8 @@ def run_audit(args: argparse.Namespace) -> int:
             "results": list(results.sources),
             "partners": [a.to_dict() for a in audits],
         }
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(payload, indent=2) + "\n")
-    console = Console()
+        output.write_json(args.json, payload)
+    console = output.report_console(args.json)
     table = Table(
         title=f"held-out partners in {', '.join(results.sources)} (partner set "
         f"{results.partner_set_version}): mean return, both seats",
@@ -318,6 +327,6 @@ def run_audit(args: argparse.Namespace) -> int:
             highlight=False,
             soft_wrap=True,
         )
-    if args.json:
+    if args.json and not output.json_to_stdout(args.json):
         console.print(f"wrote {args.json}")
     return 0

@@ -7,10 +7,10 @@ import contextlib
 import time
 from pathlib import Path
 
-from rich.console import Console
 from rich.live import Live
 
 from ahtbench.agent import IdleAgent, RandomAgent
+from ahtbench.commands import output
 from ahtbench.errors import UserError
 from ahtbench.overcooked.layouts import get_layout
 from ahtbench.overcooked.render import render_rich
@@ -73,6 +73,7 @@ def register(subparsers) -> None:
     p.add_argument(
         "--fps", type=float, default=20.0, help="frames per second with --render (default: 20)"
     )
+    output.add_json_option(p, "the score")
     p.set_defaults(run=run)
 
 
@@ -87,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _play(args: argparse.Namespace, layout, names: list[str], seat0, seat1) -> int:
-    console = Console()
+    console = output.report_console(args.json)
     if args.render and console.is_terminal:
         with Live(console=console, auto_refresh=False) as live:
 
@@ -111,4 +112,16 @@ def _play(args: argparse.Namespace, layout, names: list[str], seat0, seat1) -> i
         f"{layout.name}: {names[0]} + {names[1]} scored [bold]{episodes.returns[0]:g}[/] "
         f"({int(episodes.soups[0])} soups) in 400 steps, seed {args.seed}"
     )
+    if args.json:
+        output.write_json(
+            args.json,
+            {
+                "layout": layout.name,
+                "agents": names,
+                "seed": args.seed,
+                "return": float(episodes.returns[0]),
+                "soups": int(episodes.soups[0]),
+                "steps": 400,
+            },
+        )
     return 0

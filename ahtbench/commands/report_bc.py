@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
-from rich.console import Console
 from rich.table import Table
 
+from ahtbench.commands import output
 from ahtbench.commands.options import add_list_option
 from ahtbench.commands.train_partners import parse_layouts
 from ahtbench.overcooked.layouts import LAYOUTS
@@ -22,7 +21,7 @@ def register(subparsers) -> None:
         "BC self-play, BC(train) + H_proxy(test) over both seat orders with 95%% intervals, "
         "next to Carroll et al. (2019)'s published BC + H_proxy returns.",
     )
-    p.add_argument("--json", type=Path, metavar="PATH", help="also write the report as JSON")
+    output.add_json_option(p, "the report")
     add_list_option(
         p, "--layouts", default=list(LAYOUTS), metavar="LAYOUT", help="layouts (default: all five)"
     )
@@ -67,9 +66,9 @@ def run(args: argparse.Namespace) -> int:
     )
     rows = [_row(r) for r in reports]
     if args.json:
-        args.json.write_text(json.dumps(reports, indent=2) + "\n")
+        output.write_json(args.json, reports)
     if args.markdown:
-        print(markdown_table(columns, rows))
+        print(markdown_table(columns, rows), file=output.report_file(args.json))
         return 0
     table = Table(
         title=f"BC partners ({args.episodes} episodes per seat order, 95% CI; held-out "
@@ -80,10 +79,7 @@ def run(args: argparse.Namespace) -> int:
         table.add_column(col, justify="left" if col == "layout" else "right")
     for row in rows:
         table.add_row(*row)
-    console = Console()
-    if not console.is_terminal:
-        console = Console(width=160)
-    console.print(table)
+    output.report_console(args.json).print(table)
     return 0
 
 

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 from rich.console import Console
 
+from ahtbench.commands import output
 from ahtbench.evaluate.config import DEFAULT_DB
 from ahtbench.store.maintenance import StoreReport, backup, check
 
@@ -28,6 +30,7 @@ def register(subparsers) -> None:
     ck.add_argument(
         "--db", default=DEFAULT_DB, metavar="PATH", help=f"results file (default: {DEFAULT_DB})"
     )
+    output.add_json_option(ck, "the counts and problems")
     ck.set_defaults(run=run_check)
     bk = sub.add_parser(
         "backup",
@@ -64,8 +67,13 @@ def _print_report(report: StoreReport, console: Console) -> None:
 
 def run_check(args: argparse.Namespace) -> int:
     report = check(args.db)
-    out = Console()
+    out = output.report_console(args.json)
     _print_report(report, out)
+    if args.json:
+        fields = dataclasses.asdict(report)
+        output.write_json(
+            args.json, {**fields, "path": str(report.path), "problems": list(report.problems)}
+        )
     if report.ok:
         out.print("integrity: ok", highlight=False)
         return 0
@@ -76,7 +84,7 @@ def run_check(args: argparse.Namespace) -> int:
 
 def run_backup(args: argparse.Namespace) -> int:
     report = backup(args.db, args.out)
-    out = Console()
+    out = output.console()
     out.print(f"backed up {args.db} to {args.out} (integrity ok)", highlight=False)
     _print_report(report, out)
     return 0

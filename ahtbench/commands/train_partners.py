@@ -6,8 +6,7 @@ import argparse
 from collections.abc import Sequence
 from pathlib import Path
 
-from rich.console import Console
-
+from ahtbench.commands import output
 from ahtbench.commands.options import add_list_option, split_list
 from ahtbench.errors import UserError
 from ahtbench.overcooked.layouts import ALIASES, LAYOUTS
@@ -51,6 +50,7 @@ def register(subparsers) -> None:
         action="store_true",
         help="also train on the frames in which both players stayed (an ablation; use with --out)",
     )
+    output.add_json_option(b, "the trained partners' manifests")
     b.set_defaults(run=run_bc)
 
     sp = sub.add_parser(
@@ -83,6 +83,7 @@ def register(subparsers) -> None:
         "partners/self-play/ and partners/self-play.json",
     )
     sp.add_argument("--threads", type=int, default=2, help="torch threads (default: 2)")
+    output.add_json_option(sp, "the registered partners' specs")
     sp.set_defaults(run=run_self_play)
 
 
@@ -111,16 +112,20 @@ def run_bc(args: argparse.Namespace) -> int:
             "partners are not replaced"
         )
     config = bc.BCConfig(drop_joint_waits=not args.keep_joint_waits)
-    console = Console()
+    console = output.report_console(args.json)
+    manifests = []
     for layout in parse_layouts(args.layouts):
         for split in splits:
             m = bc.train_partner(layout, split, config=config, out_dir=args.out)
+            manifests.append(m)
             console.print(
                 f"{m['id']}: {m['epochs']} epochs (best {m['best_epoch']}), validation accuracy "
                 f"{m['val_accuracy']:.3f}, cross-entropy {m['val_cross_entropy']:.3f}, "
                 f"{m['wall_time_s']:.0f} s, sha256 {m['file_sha256'][:12]}",
                 highlight=False,
             )
+    if args.json:
+        output.write_json(args.json, manifests)
     return 0
 
 
@@ -139,7 +144,7 @@ def run_self_play(args: argparse.Namespace) -> int:
     out = {}
     if args.out is not None:
         out = {"out_dir": args.out, "index_path": args.out / "self-play.json"}
-    console = Console()
+    console = output.report_console(args.json)
     with training_progress(console) as progress:
         specs = train_held_out_partners(layouts, BUDGETS[args.budget], progress=progress, **out)
     index = out.get("index_path", SELF_PLAY_INDEX)
@@ -148,4 +153,6 @@ def run_self_play(args: argparse.Namespace) -> int:
             f"{pid}: {spec['asset']}, sha256 {spec['sha256'][:12]}", highlight=False, soft_wrap=True
         )
     console.print(f"registered in {index}", highlight=False)
+    if args.json:
+        output.write_json(args.json, {"index": index, "partners": specs})
     return 0

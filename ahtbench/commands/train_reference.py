@@ -13,6 +13,7 @@ from rich.table import Table
 from rich.text import Text
 
 from ahtbench.backends import add_backend_arguments, backend_from_args
+from ahtbench.commands import output
 from ahtbench.commands.options import add_list_option
 from ahtbench.commands.train_partners import parse_layouts
 from ahtbench.errors import UserError
@@ -90,6 +91,7 @@ def register(subparsers) -> None:
         help="torch threads in all, shared by the workers (default: 2)",
     )
     add_backend_arguments(p)
+    output.add_json_option(p, "the trained checkpoints (with --plan: the plan)")
     p.set_defaults(run=run)
 
 
@@ -168,13 +170,12 @@ def run(args: argparse.Namespace) -> int:
         args.layouts,
         why="best responses load their self-play partners from the partner registry, which covers",
     )
-    console = Console()
+    console = output.report_console(args.json)
     if args.plan:
-        _print_plan(
-            console,
-            plan(layouts, keys, BUDGETS[args.budget], args.out, args.held_out_partners, seeds),
-            args.budget,
-        )
+        runs = plan(layouts, keys, BUDGETS[args.budget], args.out, args.held_out_partners, seeds)
+        _print_plan(console, runs, args.budget)
+        if args.json:
+            output.write_json(args.json, runs)
         return 0
     torch.set_num_threads(args.threads)
     with training_progress(console) as progress:
@@ -205,6 +206,8 @@ def run(args: argparse.Namespace) -> int:
             wall,
         )
     console.print(table)
+    if args.json:
+        output.write_json(args.json, rows)
     return 0
 
 
