@@ -113,3 +113,21 @@ def test_json_dash_puts_the_json_alone_on_stdout(tmp_path):
     out = _piped("store", "check", "--db", str(db), "--json", "-", tmp_path=tmp_path)
     report = json.loads(out)
     assert report["problems"] == [] and report["episodes"] > 0
+
+
+def test_leaderboard_json_has_every_ranked_entry_with_its_ci(tmp_path, capsys):
+    path = tmp_path / "board.json"
+    argv = ["--db", str(BUNDLED_DB), "--layouts", "cramped_room", "--json", str(path)]
+    assert cli.main(["leaderboard", *argv]) == 0
+    shown = capsys.readouterr().out
+    overall = [r for r in json.loads(path.read_text())["rows"] if r["group"] == "all"]
+    assert {r["name"] for r in overall} >= {"SP", "BR(8)", "reference:floor", "random"}
+    for r in overall:
+        assert r["name"] in shown and r["normalized_lo"] <= r["normalized"] <= r["normalized_hi"]
+
+
+def test_play_json_is_the_printed_score(tmp_path, capsys):
+    path = tmp_path / "play.json"
+    assert cli.main(["play", "--agents", "chef/cramped_room-v1,idle", "--json", str(path)]) == 0
+    score = json.loads(path.read_text())
+    assert f"scored {score['return']:g} ({score['soups']} soups)" in capsys.readouterr().out
