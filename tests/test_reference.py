@@ -160,6 +160,15 @@ def test_plan_command_prints_the_total_and_trains_nothing(tmp_path, capsys):
     assert not list(tmp_path.iterdir())
 
 
+def test_plan_json_lists_every_run_the_table_shows(tmp_path, capsys):
+    from ahtbench import cli
+
+    argv = ["train-reference", "--plan", "--budget", "full", "--entries", "sp", "--seeds", "0"]
+    assert cli.main([*argv, "--out", str(tmp_path / "out"), "--json", "-"]) == 0
+    runs = json.loads(capsys.readouterr().out)
+    assert len(runs) == 2 and sum(r["env_steps"] for r in runs) == 5_000_000
+
+
 def test_unknown_training_seed_is_one_line(tmp_path, capsys):
     from ahtbench import cli
 
@@ -310,8 +319,10 @@ def test_train_partners_self_play_trains_and_registers_the_held_out_seeds(tmp_pa
 
     argv = ["train-partners", "self-play", "--layouts", "cramped_room", "--budget", "smoke"]
     argv += ["--out", str(tmp_path), "--threads", "1"]
-    assert cli.main(argv) == 0
+    assert cli.main([*argv, "--json", str(tmp_path / "report" / "trained.json")]) == 0
     index = population.read_index(tmp_path / "self-play.json")
+    reported = json.loads((tmp_path / "report" / "trained.json").read_text())
+    assert reported["partners"].keys() == index.keys()
     assert sorted(index) == [
         population.sp_partner_id(s, "cramped_room") for s in entries.HELD_OUT_SP_SEEDS
     ]
