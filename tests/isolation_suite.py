@@ -18,8 +18,8 @@ an unbounded fork loop) are held to more: exit code 2, a line that names the rul
 new run or episode in the results file, and the machine's shared memory (`shared_memory_mb`:
 every tmpfs, the sandbox's /tmp among them) back within `MEMORY_SLACK_MB` of before.
 
-Print the README's table and the threat model's table of limits (both levels, this machine)
-with: ``.venv/bin/python -m tests.isolation_suite``
+Print the threat model's tables (docs/threat-model.md: hostile cases and limits; both levels,
+this machine) with: ``.venv/bin/python -m tests.isolation_suite``
 """
 
 from __future__ import annotations
