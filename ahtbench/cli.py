@@ -28,6 +28,8 @@ COMMAND_MODULES = (
     "ahtbench.commands.leaderboard",
     "ahtbench.commands.store",
     "ahtbench.commands.serve",
+    "ahtbench.commands.import_agent",
+    "ahtbench.commands.export",
 )
 
 

@@ -290,10 +290,18 @@ class PolicyAgent:
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         with torch.inference_mode():
-            logits = self.model.logits(obs).numpy().astype(np.float64)
-        if self.greedy:
-            return logits.argmax(axis=1)
-        probs = np.exp(logits - logits.max(axis=1, keepdims=True))
-        cdf = np.cumsum(probs, axis=1)
-        u = self._rng.random(len(obs)) * cdf[:, -1]
-        return np.minimum((cdf < u[:, None]).sum(axis=1), self.model.config.n_actions - 1)
+            logits = self.model.logits(obs).numpy()
+        return logits.argmax(axis=1) if self.greedy else sample_actions(logits, self._rng)
+
+
+def sample_actions(logits: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """(B, A) logits -> (B,) int64 actions drawn from their softmax, one uniform draw per game.
+
+    Shared by every player of logits (torch checkpoints, ONNX models), so that the same logits
+    and the same seed give the same actions whichever runtime computed them.
+    """
+    logits = np.asarray(logits, np.float64)
+    probs = np.exp(logits - logits.max(axis=1, keepdims=True))
+    cdf = np.cumsum(probs, axis=1)
+    u = rng.random(len(logits)) * cdf[:, -1]
+    return np.minimum((cdf < u[:, None]).sum(axis=1), logits.shape[1] - 1)

@@ -1,6 +1,6 @@
 """What `ahtbench evaluate` accepts as a submission, and how one becomes an `Agent`.
 
-Two kinds of submission:
+Three kinds of submission:
 
 * a Python file (``my_agent.py``) that defines ``make_agent(layout: str) -> Agent``, or else
   exactly one class following the `Agent` protocol (``reset`` and ``act``; subclassing
@@ -8,7 +8,9 @@ Two kinds of submission:
   reads outside its own folder are declared in the file, read without running it:
   ``AHTBENCH_FILES = ["../weights/policy.pt"]`` (relative to its folder);
 * a policy checkpoint ``NAME.pt`` with its manifest ``NAME.json`` (see `ahtbench.nets`), played by
-  `ahtbench.nets.PolicyAgent` on the layout it was trained for.
+  `ahtbench.nets.PolicyAgent` on the layout it was trained for;
+* an ONNX model ``NAME.onnx`` that follows the contract of `ahtbench.interop.onnx_agent`,
+  played by `ahtbench.interop.onnx_agent.OnnxAgent` (the ``onnx`` extra).
 
 `inspect_submission` checks a path without running any of its code (the evaluator process never
 imports a submission); `load_factory` runs it and is called only inside the sandbox process.
@@ -31,6 +33,7 @@ from ahtbench.errors import UserError
 
 PYTHON_SUFFIX = ".py"
 CHECKPOINT_SUFFIX = ".pt"
+ONNX_SUFFIX = ".onnx"
 EXAMPLES_HINT = "see agents/examples/"
 DECLARED_FILES = "AHTBENCH_FILES"
 MAX_MESSAGE = 400
@@ -54,8 +57,8 @@ class Submission:
     """A checked submission path; nothing in it has run.
 
     Attributes:
-        path: absolute path of the .py file or .pt checkpoint.
-        kind: "python" or "checkpoint".
+        path: absolute path of the .py file, .pt checkpoint or .onnx model.
+        kind: "python", "checkpoint" or "onnx".
         sha256: hex digest of the file (for a checkpoint: of the .pt and its manifest together).
         layouts: the only layouts it can play (a checkpoint's), or None for any layout.
         files: absolute paths of the files and folders it declares it reads (AHTBENCH_FILES);
@@ -73,7 +76,7 @@ class Submission:
         return self.path.stem
 
     def describe(self) -> str:
-        kind = "agent file" if self.kind == "python" else "checkpoint"
+        kind = {"python": "agent file", "onnx": "ONNX model"}.get(self.kind, "checkpoint")
         return f"{kind} {self.path.name}"
 
 
@@ -121,14 +124,20 @@ def inspect_submission(path: str | Path) -> Submission:
             raise SubmissionError(str(err)) from None
         digest = hashlib.sha256(p.read_bytes() + manifest_path(p).read_bytes()).hexdigest()
         return Submission(p, "checkpoint", digest, layouts=(manifest.layout,))
+    if p.suffix == ONNX_SUFFIX:
+        from ahtbench.interop.onnx_agent import inspect_onnx
+
+        contract = inspect_onnx(p)  # its errors are UserErrors of one line already
+        digest = hashlib.sha256(p.read_bytes()).hexdigest()
+        return Submission(p, "onnx", digest, layouts=contract.layouts())
     if p.suffix == ".json" and p.with_suffix(CHECKPOINT_SUFFIX).is_file():
         raise SubmissionError(
             f"{p.name} is a checkpoint manifest; pass the checkpoint "
             f"{p.with_suffix(CHECKPOINT_SUFFIX).name} itself"
         )
     raise SubmissionError(
-        f"submission {p.name} has extension {p.suffix or '(none)'!r}; expected an agent .py file "
-        f"or a checkpoint .pt ({EXAMPLES_HINT})"
+        f"submission {p.name} has extension {p.suffix or '(none)'!r}; expected an agent .py file, "
+        f"a checkpoint .pt or an ONNX model .onnx ({EXAMPLES_HINT})"
     )
 
 
@@ -277,5 +286,13 @@ def load_factory(submission: Submission) -> Callable[[str], Agent]:
             return PolicyAgent.from_checkpoint(submission.path)
 
         return from_checkpoint
+    if submission.kind == "onnx":
+
+        def from_onnx(layout: str) -> Agent:
+            from ahtbench.interop.onnx_agent import OnnxAgent
+
+            return OnnxAgent(submission.path, layout)
+
+        return from_onnx
     make = find_factory(load_module(submission.path), submission.path.name)
     return lambda layout: check_agent(make(layout), submission.path.name)

@@ -189,7 +189,7 @@ CASES = {
     "wrong-extension": (
         lambda tmp: (tmp / "agent.txt", (tmp / "agent.txt").write_text("x"))[0],
         [],
-        r"has extension '\.txt'; expected an agent \.py file or a checkpoint \.pt",
+        r"has extension '\.txt'; expected an agent \.py file, a checkpoint \.pt or an ONNX model",
     ),
     "checkpoint-manifest-passed": (
         lambda tmp: _checkpoint(tmp).with_suffix(".json"),

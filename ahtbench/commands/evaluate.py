@@ -35,9 +35,10 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "evaluate",
         help="score an agent against every held-out partner (cross-play) and store the results",
-        description="Play a submission (an agent .py file or a checkpoint .pt) with every "
-        "held-out partner of the chosen layouts, in both seats, with fixed seeds; store every "
-        "episode in the results file and print a summary. Rerunning the same command resumes.",
+        description="Play a submission (an agent .py file, a checkpoint .pt or an ONNX model "
+        ".onnx) with every held-out partner of the chosen layouts, in both seats, with fixed "
+        "seeds; store every episode in the results file and print a summary. Rerunning the "
+        "same command resumes.",
     )
     hints = typing.get_type_hints(EvalConfig)
     for f in dataclasses.fields(EvalConfig):

@@ -20,11 +20,11 @@ BUILTIN_PLAYERS = {"random": RandomAgent, "idle": IdleAgent}
 
 
 def make_player(name: str, layout: str, stack: contextlib.ExitStack | None = None):
-    """A player by name: a built-in (random, idle), an agent .py file or checkpoint .pt (played
-    in the evaluator's sandbox, closed with `stack`), or a partner id."""
+    """A player by name: a built-in (random, idle), an agent .py file, checkpoint .pt or ONNX
+    model .onnx (played in the evaluator's sandbox, closed with `stack`), or a partner id."""
     if name in BUILTIN_PLAYERS:
         return BUILTIN_PLAYERS[name](layout)
-    if Path(name).suffix in (".py", ".pt") or Path(name).exists():
+    if Path(name).suffix in (".py", ".pt", ".onnx") or Path(name).exists():
         from ahtbench.sandbox import Sandbox
         from ahtbench.submission import inspect_submission
 
@@ -57,7 +57,8 @@ def register(subparsers) -> None:
         help="play one episode between two players and print the score",
         description="Play one 400-step episode between two players and print the score. "
         "Players: random, idle, a partner id from `ahtbench partners list`, or your own agent "
-        ".py file or checkpoint .pt (run in the evaluator's sandbox), in either seat.",
+        ".py file, checkpoint .pt or ONNX model .onnx (run in the evaluator's sandbox), in "
+        "either seat.",
     )
     p.add_argument(
         "--layout", default="cramped_room", help="layout name or grid file (default: cramped_room)"

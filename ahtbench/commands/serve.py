@@ -35,7 +35,8 @@ def register(subparsers) -> None:
         nargs="+",
         default=["reference:chef"],
         metavar="AGENT",
-        help="agents to team people with: an agent .py file or checkpoint .pt (run in the "
+        help="agents to team people with: an agent .py file, checkpoint .pt or ONNX model "
+        ".onnx (run in the "
         "evaluator's sandbox), a reference entry (sp, br8, ...), or reference:chef, random, "
         "idle; NAME=AGENT stores it under NAME (default: reference:chef)",
     )

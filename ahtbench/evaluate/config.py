@@ -38,7 +38,9 @@ def default_workers(n_tasks: int) -> int:
 class EvalConfig:
     """What `ahtbench evaluate` does; the command line is generated from these fields."""
 
-    path: str = field(metadata={"help": "agent .py file or checkpoint .pt to evaluate"})
+    path: str = field(
+        metadata={"help": "agent .py file, checkpoint .pt or ONNX model .onnx to evaluate"}
+    )
     layouts: tuple[str, ...] | None = field(
         default=None,
         metadata={
