@@ -87,7 +87,9 @@ def test_npz_and_pickle_trees_import_like_msgpack(tmp_path, fmt):
     tree = params_tree(FIXTURE_LAYOUT)
     path = tmp_path / f"params.{fmt}"
     if fmt == "npz":
-        flat = {f"params/{k}/{n}": v for k, layer in tree["params"].items() for n, v in layer.items()}
+        flat = {
+            f"params/{k}/{n}": v for k, layer in tree["params"].items() for n, v in layer.items()
+        }
         np.savez(path, **flat)
     else:
         path.write_bytes(pickle.dumps(tree))
