@@ -200,9 +200,15 @@ class OnnxAgent:
         options.intra_op_num_threads = 1
         options.inter_op_num_threads = 1
         options.log_severity_level = 3  # errors only: warnings would count against the output
-        self.session = ort.InferenceSession(
-            str(self.path), options, providers=["CPUExecutionProvider"]
-        )
+        try:
+            self.session = ort.InferenceSession(
+                str(self.path), options, providers=["CPUExecutionProvider"]
+            )
+        except Exception as err:  # noqa: BLE001 -- onnxruntime's own exception types
+            reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+            raise OnnxContractError(
+                f"ONNX model {self.path.name}: onnxruntime cannot load it ({reason})"
+            ) from None
         self._rng = np.random.default_rng(0)
 
     def reset(self, n_games: int, seed: int) -> None:
