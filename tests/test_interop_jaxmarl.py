@@ -148,6 +148,10 @@ def test_wrong_layout_exits_2_naming_the_layer_and_the_layout_that_fits(tmp_path
         (lambda layers: layers["Dense_2"].update(bias=np.zeros(5, np.float32)), "Dense_2 bias"),
         (lambda layers: layers["Dense_1"].update(kernel=np.zeros((9, 4), np.float32)), "Dense_1"),
         (lambda layers: layers.clear(), "no layer Dense_0"),
+        (
+            lambda layers: layers["Dense_0"].update(kernel=np.zeros((3, 520, 8), np.float32)),
+            "the params of 3 seeds",
+        ),
     ],
 )
 def test_mismatched_tree_exits_2_naming_the_layer(tmp_path, capsys, damage, named):

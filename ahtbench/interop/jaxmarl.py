@@ -99,6 +99,12 @@ def read_actor(tree: dict, name: str) -> ActorParams:
                 f"of {N_ACTIONS} outputs (found {i} before it)"
             )
         kernel, bias = layer.get("kernel"), layer.get("bias")
+        if isinstance(kernel, np.ndarray) and kernel.ndim == 3:
+            raise JaxMarlParamsError(
+                f"params file {name}: layer {layer_name} kernel has shape {kernel.shape}, the "
+                f"params of {kernel.shape[0]} seeds trained together (jax.vmap); save one: "
+                "jax.tree_util.tree_map(lambda x: x[0], params)"
+            )
         if not isinstance(kernel, np.ndarray) or kernel.ndim != 2:
             raise JaxMarlParamsError(
                 f"params file {name}: layer {layer_name} needs a 2-D kernel (inputs, outputs); "
