@@ -44,7 +44,8 @@ class EvalConfig:
     layouts: tuple[str, ...] | None = field(
         default=None,
         metadata={
-            "help": "layouts to evaluate on (default: all five, or a checkpoint's own layout)"
+            "help": "layouts to evaluate on (default: all five, or the layouts a checkpoint or "
+            "ONNX model plays)"
         },
     )
     partners: str = field(
