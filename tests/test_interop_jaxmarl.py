@@ -182,3 +182,11 @@ def test_every_classic_layout_names_its_input_size():
 
     for name, lay in LAYOUTS.items():
         assert name in layout_for_inputs(lay.height * lay.width * 26)
+
+
+def test_serve_offers_an_imported_checkpoint(tmp_path):
+    from ahtbench.web.players import resolve_agent
+
+    _, out = _import(tmp_path, FIXTURE)
+    spec = resolve_agent(str(out), "test")
+    assert spec.record.kind == "checkpoint" and spec.plays(FIXTURE_LAYOUT)

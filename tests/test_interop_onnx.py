@@ -210,3 +210,11 @@ def test_inspect_reads_the_contract_of_the_export(exported):
     assert (contract.input_name, contract.output_name) == ("obs", "logits")
     assert contract.input_dtype is np.uint8 and contract.returns_logits
     assert not contract.deterministic and (contract.height, contract.width) == (4, 5)
+
+
+def test_serve_offers_an_onnx_model_on_its_layout(exported):
+    from ahtbench.web.players import resolve_agent
+
+    spec = resolve_agent(f"exported={exported}", "test")
+    assert spec.name == "exported" and spec.record.kind == "onnx"
+    assert spec.plays("cramped_room") and not spec.plays("counter_circuit")

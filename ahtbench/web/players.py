@@ -2,8 +2,9 @@
 
 An agent is named on the command line as
 
-* an agent ``.py`` file or a checkpoint ``.pt``: run in the evaluator's sandbox
-  (`ahtbench.sandbox.Sandbox`) with the evaluator's limits, exactly as ``evaluate`` runs it;
+* an agent ``.py`` file, a checkpoint ``.pt`` or an ONNX model ``.onnx``: run in the
+  evaluator's sandbox (`ahtbench.sandbox.Sandbox`) with the evaluator's limits, exactly as
+  ``evaluate`` runs it;
 * a reference entry's key (``sp``, ``br8``, ...): its file in ``agents/reference/``, likewise
   sandboxed, stored under the entry's label as the bundled leaderboard names it;
 * ``reference:chef`` (or ``chef``), ``random`` or ``idle``: ahtbench's own code, played
@@ -101,7 +102,8 @@ def resolve_agent(text: str, partner_set_version: str, limits: Limits | None = N
         name = name or (ENTRIES[spec].label if spec in ENTRIES else spec)
     elif not path.exists() and "/" not in spec and not path.suffix:
         raise UserError(
-            f"unknown agent {spec!r}: pass an agent .py file, a checkpoint .pt, a reference entry "
+            f"unknown agent {spec!r}: pass an agent .py file, a checkpoint .pt, an ONNX model "
+            ".onnx, a reference entry "
             f"({', '.join(sorted(p.stem for p in REFERENCE_DIR.glob('*.py')))}) or one of "
             f"{', '.join(BUILTINS)}"
         )
