@@ -190,3 +190,12 @@ def test_serve_offers_an_imported_checkpoint(tmp_path):
     _, out = _import(tmp_path, FIXTURE)
     spec = resolve_agent(str(out), "test")
     assert spec.record.kind == "checkpoint" and spec.plays(FIXTURE_LAYOUT)
+
+
+def test_without_msgpack_one_line_names_the_extra(tmp_path, monkeypatch, capsys):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "msgpack", None)  # import msgpack now raises ImportError
+    code, _ = _import(tmp_path, FIXTURE)
+    assert code == 2
+    assert "pip install 'ahtbench[jaxmarl]'" in _one_line_error(capsys)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -218,3 +219,9 @@ def test_serve_offers_an_onnx_model_on_its_layout(exported):
     spec = resolve_agent(f"exported={exported}", "test")
     assert spec.name == "exported" and spec.record.kind == "onnx"
     assert spec.plays("cramped_room") and not spec.plays("counter_circuit")
+
+
+def test_without_the_onnx_extra_one_line_names_it(exported, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "onnx", None)  # import onnx now raises ImportError
+    err = _one_line_exit_2(capsys, ["evaluate", str(exported)])
+    assert "pip install 'ahtbench[onnx]'" in err
