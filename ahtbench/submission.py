@@ -60,7 +60,8 @@ class Submission:
         path: absolute path of the .py file, .pt checkpoint or .onnx model.
         kind: "python", "checkpoint" or "onnx".
         sha256: hex digest of the file (for a checkpoint: of the .pt and its manifest together).
-        layouts: the only layouts it can play (a checkpoint's), or None for any layout.
+        layouts: the only layouts it can play (a checkpoint's, an ONNX model's), or None for
+            any layout.
         files: absolute paths of the files and folders it declares it reads (AHTBENCH_FILES);
             under --isolation bwrap it can read only these besides its own folder.
     """
