@@ -50,9 +50,9 @@ def _argv(command: str) -> list[str]:
     raise AssertionError(f"the page runs {words[0]!r}; the test knows ahtbench and python")
 
 
-@pytest.fixture(scope="module")
-def folder(tmp_path_factory):
-    root = tmp_path_factory.mktemp("bring-your-agent")
+@pytest.fixture
+def folder(tmp_path):
+    root = tmp_path
     for body in _blocks("python"):
         if body.startswith(FILE_MARK):
             name = body.splitlines()[0].removeprefix(FILE_MARK).strip()
@@ -74,10 +74,16 @@ def test_the_page_writes_its_agent_files():
     assert len(names) == 3, names
 
 
-@pytest.mark.parametrize("command", _commands())
-def test_page_command_runs(folder, command):
-    result = subprocess.run(_argv(command), cwd=folder, capture_output=True, text=True, timeout=600)
-    assert result.returncode == 0, f"{command}\n{result.stdout[-2000:]}\n{result.stderr[-2000:]}"
+def test_the_page_commands_run_in_order(folder):
+    """One test: a command may use what an earlier one wrote (import, then evaluate)."""
+    commands = _commands()
+    assert len(commands) >= 7, commands
+    for command in commands:
+        result = subprocess.run(
+            _argv(command), cwd=folder, capture_output=True, text=True, timeout=600
+        )
+        out = f"{result.stdout[-2000:]}\n{result.stderr[-2000:]}"
+        assert result.returncode == 0, f"{command}\n{out}"
 
 
 def test_the_error_the_page_quotes_is_the_one_ahtbench_gives(tmp_path):
