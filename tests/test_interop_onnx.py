@@ -22,6 +22,7 @@ from ahtbench.submission import inspect_submission  # noqa: E402
 from tests.test_interop_jaxmarl import observations  # noqa: E402
 
 BUNDLED = Path(__file__).resolve().parents[1] / "agents" / "examples" / "checkpoints"
+REFERENCE = Path(__file__).resolve().parents[1] / "agents" / "reference"
 
 
 @pytest.fixture(scope="module")
@@ -225,3 +226,18 @@ def test_without_the_onnx_extra_one_line_names_it(exported, monkeypatch, capsys)
     monkeypatch.setitem(sys.modules, "onnx", None)  # import onnx now raises ImportError
     err = _one_line_exit_2(capsys, ["evaluate", str(exported)])
     assert "pip install 'ahtbench[onnx]'" in err
+
+
+@pytest.mark.parametrize("layout", sorted(p.name for p in REFERENCE.iterdir() if p.is_dir()))
+def test_every_bundled_entry_exports_with_its_logits(tmp_path, layout):
+    """Seed 0 of each reference entry (its other seeds are the same network)."""
+    checkpoints = sorted(p for p in (REFERENCE / layout).glob("*.pt") if "-seed" not in p.stem)
+    assert checkpoints
+    obs = observations(layout, 64)
+    for checkpoint in checkpoints:
+        model, _ = load_policy(checkpoint)
+        with torch.no_grad():
+            expected = model.logits(obs).numpy()
+        exported = export_onnx(checkpoint, tmp_path / f"{checkpoint.stem}.onnx")
+        (ours,) = OnnxAgent(exported, layout).session.run(None, {"obs": obs})
+        np.testing.assert_allclose(ours, expected, atol=1e-5, rtol=0, err_msg=checkpoint.name)
