@@ -1,6 +1,6 @@
 """What `ahtbench evaluate` accepts as a submission, and how one becomes an `Agent`.
 
-Two kinds of submission:
+Three kinds of submission:
 
 * a Python file (``my_agent.py``) that defines ``make_agent(layout: str) -> Agent``, or else
   exactly one class following the `Agent` protocol (``reset`` and ``act``; subclassing
@@ -9,7 +9,9 @@ Two kinds of submission:
   ``AHTBENCH_FILES = ["../weights/policy.pt"]`` (relative to its folder; the evaluator must
   allow a folder outside it with ``--allow-path``, `ahtbench.sandbox.declared`);
 * a policy checkpoint ``NAME.pt`` with its manifest ``NAME.json`` (see `ahtbench.nets`), played by
-  `ahtbench.nets.PolicyAgent` on the layout it was trained for.
+  `ahtbench.nets.PolicyAgent` on the layout it was trained for;
+* an ONNX model ``NAME.onnx`` that follows the contract of `ahtbench.interop.onnx_agent`,
+  played by `ahtbench.interop.onnx_agent.OnnxAgent` (the ``onnx`` extra).
 
 `inspect_submission` checks a path without running any of its code (the evaluator process never
 imports a submission); `load_factory` runs it and is called only inside the sandbox process.
@@ -33,6 +35,7 @@ from ahtbench.errors import UserError
 
 PYTHON_SUFFIX = ".py"
 CHECKPOINT_SUFFIX = ".pt"
+ONNX_SUFFIX = ".onnx"
 EXAMPLES_HINT = "see agents/examples/"
 DECLARED_FILES = "AHTBENCH_FILES"
 MAX_MESSAGE = 400
@@ -56,10 +59,11 @@ class Submission:
     """A checked submission path; nothing in it has run.
 
     Attributes:
-        path: absolute path of the .py file or .pt checkpoint.
-        kind: "python" or "checkpoint".
+        path: absolute path of the .py file, .pt checkpoint or .onnx model.
+        kind: "python", "checkpoint" or "onnx".
         sha256: hex digest of the file (for a checkpoint: of the .pt and its manifest together).
-        layouts: the only layouts it can play (a checkpoint's), or None for any layout.
+        layouts: the only layouts it can play (a checkpoint's, an ONNX model's), or None
+            for any layout.
         files: absolute paths of the files and folders it declares it reads (AHTBENCH_FILES), as
             declared (not resolved); under --isolation bwrap it can read only these besides its
             own folder, and they must lie inside it or a folder allowed with --allow-path
@@ -77,7 +81,7 @@ class Submission:
         return self.path.stem
 
     def describe(self) -> str:
-        kind = "agent file" if self.kind == "python" else "checkpoint"
+        kind = {"python": "agent file", "onnx": "ONNX model"}.get(self.kind, "checkpoint")
         return f"{kind} {self.path.name}"
 
 
@@ -125,14 +129,20 @@ def inspect_submission(path: str | Path) -> Submission:
             raise SubmissionError(str(err)) from None
         digest = hashlib.sha256(p.read_bytes() + manifest_path(p).read_bytes()).hexdigest()
         return Submission(p, "checkpoint", digest, layouts=(manifest.layout,))
+    if p.suffix == ONNX_SUFFIX:
+        from ahtbench.interop.onnx_agent import inspect_onnx
+
+        contract = inspect_onnx(p)  # its errors are UserErrors of one line already
+        digest = hashlib.sha256(p.read_bytes()).hexdigest()
+        return Submission(p, "onnx", digest, layouts=contract.layouts())
     if p.suffix == ".json" and p.with_suffix(CHECKPOINT_SUFFIX).is_file():
         raise SubmissionError(
             f"{p.name} is a checkpoint manifest; pass the checkpoint "
             f"{p.with_suffix(CHECKPOINT_SUFFIX).name} itself"
         )
     raise SubmissionError(
-        f"submission {p.name} has extension {p.suffix or '(none)'!r}; expected an agent .py file "
-        f"or a checkpoint .pt ({EXAMPLES_HINT})"
+        f"submission {p.name} has extension {p.suffix or '(none)'!r}; expected an agent .py file, "
+        f"a checkpoint .pt or an ONNX model .onnx ({EXAMPLES_HINT})"
     )
 
 
@@ -283,5 +293,13 @@ def load_factory(submission: Submission) -> Callable[[str], Agent]:
             return PolicyAgent.from_checkpoint(submission.path)
 
         return from_checkpoint
+    if submission.kind == "onnx":
+
+        def from_onnx(layout: str) -> Agent:
+            from ahtbench.interop.onnx_agent import OnnxAgent
+
+            return OnnxAgent(submission.path, layout)
+
+        return from_onnx
     make = find_factory(load_module(submission.path), submission.path.name)
     return lambda layout: check_agent(make(layout), submission.path.name)

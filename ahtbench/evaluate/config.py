@@ -39,11 +39,14 @@ def default_workers(n_tasks: int) -> int:
 class EvalConfig:
     """What `ahtbench evaluate` does; the command line is generated from these fields."""
 
-    path: str = field(metadata={"help": "agent .py file or checkpoint .pt to evaluate"})
+    path: str = field(
+        metadata={"help": "agent .py file, checkpoint .pt or ONNX model .onnx to evaluate"}
+    )
     layouts: tuple[str, ...] | None = field(
         default=None,
         metadata={
-            "help": "layouts to evaluate on (default: all five, or a checkpoint's own layout)"
+            "help": "layouts to evaluate on (default: all five, or the layouts a checkpoint or "
+            "ONNX model plays)"
         },
     )
     partners: str = field(
