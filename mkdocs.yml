@@ -17,7 +17,7 @@ markdown_extensions:
 nav:
   - Home: index.md
   # - Architecture: architecture.md         # from the `house` branch; uncomment once it is merged
-  # - Bring your agent: bring-your-agent.md # from its helper's branch; uncomment once merged
+  - Bring your agent: bring-your-agent.md
   - The game: game.md
   - Partners: partners.md
   # - Kitchens: kitchens.md                 # from its helper's branch; uncomment once merged
