@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from ahtbench import humandata, partners
+from ahtbench import partners
 from ahtbench.agent import Agent
 from ahtbench.errors import UserError
+from ahtbench.humans import data as humandata
 from ahtbench.overcooked import engine
 from ahtbench.overcooked.engine import Action
 from ahtbench.overcooked.layouts import LAYOUTS

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from ahtbench.bench import bench_env
+from ahtbench.bench.throughput import bench_env
 from ahtbench.overcooked import engine
 from ahtbench.overcooked.layouts import LAYOUTS
 from ahtbench.overcooked.observe import observe
@@ -90,7 +90,7 @@ def test_bench_train_refuses_impossible_batch_shapes(bad, capsys):
 
 
 def test_bench_evaluate_reports_both_evaluations_and_the_time_split(tmp_path):
-    from ahtbench.bench import bench_evaluate
+    from ahtbench.bench.throughput import bench_evaluate
     from ahtbench.evaluate import Reference
 
     refs = (Reference("reference:circling", "tests.fixtures.fake_partners:CirclingAgent"),)
@@ -148,7 +148,7 @@ def test_scripted_chef_act_on_1024_games(benchmark, layout):
 def test_bench_evaluate_copies_the_references_from_the_bundled_file_it_is_given(
     tmp_path, monkeypatch
 ):
-    from ahtbench.bench import bench_evaluate
+    from ahtbench.bench.throughput import bench_evaluate
     from ahtbench.evaluate import EvalConfig, Reference, evaluate
 
     fake = "tests.fixtures.fake_partners"

@@ -3,13 +3,23 @@
 import numpy as np
 import pytest
 
-from ahtbench import biases
 from ahtbench.agent import IdleAgent, RandomAgent
-from ahtbench.biases import Delayed, Noisy, Slowed, chef, delayed, myopic, noisy, preferring, slowed
 from ahtbench.overcooked import engine
 from ahtbench.overcooked.engine import POT_EMPTY, Action, CellCode, Item
 from ahtbench.overcooked.layouts import LAYOUTS, Tile
 from ahtbench.overcooked.observe import observe
+from ahtbench.partners import biases
+from ahtbench.partners.biases import (
+    Delayed,
+    Noisy,
+    Slowed,
+    chef,
+    delayed,
+    myopic,
+    noisy,
+    preferring,
+    slowed,
+)
 from ahtbench.rollout import play
 from ahtbench.scripted import ScriptedChef
 from tests.test_scripted import mean_ci95

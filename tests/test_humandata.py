@@ -12,7 +12,7 @@ from collections import OrderedDict
 import numpy as np
 import pytest
 
-from ahtbench import humandata
+from ahtbench.humans import data as humandata
 from ahtbench.overcooked import engine
 from ahtbench.overcooked.engine import POT_EMPTY, Action, CellCode, Direction, Item
 from ahtbench.overcooked.layouts import LAYOUTS

@@ -17,13 +17,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ahtbench import __version__, cli, plots, stats
+from ahtbench import __version__, cli, stats
 from ahtbench import leaderboard as lb
-from ahtbench import leaderboard_formats as fmt
 from ahtbench.errors import UserError
 from ahtbench.evaluate import EvalConfig, PartnerSet, Reference, _reference_returns, evaluate
 from ahtbench.evaluate.references import CHEF, FLOOR, floor_returns
 from ahtbench.hashing import sha256_file
+from ahtbench.leaderboard import formats as fmt
+from ahtbench.leaderboard import plots
 from ahtbench.store import RunKey, RunResult, Store, SubmissionRecord
 from ahtbench.train.entries import ENTRIES
 

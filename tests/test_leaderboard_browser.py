@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from ahtbench import leaderboard as lb
-from ahtbench import leaderboard_formats as fmt
-from ahtbench import plots
 from ahtbench.evaluate.references import FLOOR
+from ahtbench.leaderboard import formats as fmt
+from ahtbench.leaderboard import plots
 from ahtbench.store import Store
 from tests.test_leaderboard import _add
 

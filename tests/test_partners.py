@@ -13,6 +13,7 @@ from ahtbench import partners
 from ahtbench.agent import Agent, IdleAgent
 from ahtbench.commands import partners as command
 from ahtbench.errors import UserError
+from ahtbench.hashing import sha256_file
 from ahtbench.overcooked.layouts import LAYOUTS
 from ahtbench.partners import (
     PARTNERS,
@@ -81,7 +82,7 @@ def test_partner_id_is_its_family_layout_and_version(partner_id):
 @pytest.mark.parametrize("partner_id", WITH_ASSET)
 def test_partner_asset_matches_its_pinned_sha256(partner_id):
     path = partners.verify_asset(PARTNERS[partner_id])
-    assert partners.sha256_file(path) == PARTNERS[partner_id].sha256
+    assert sha256_file(path) == PARTNERS[partner_id].sha256
 
 
 @pytest.mark.parametrize("partner_id", HELD_OUT)

@@ -8,11 +8,11 @@ import json
 import numpy as np
 import pytest
 
-from ahtbench import humandata
 from ahtbench.cli import main
+from ahtbench.humans import data as humandata
+from ahtbench.humans import export
 from ahtbench.overcooked.engine import HORIZON
 from ahtbench.overcooked.layouts import get_layout
-from ahtbench.web import export
 from ahtbench.web.game import Game
 from ahtbench.web.players import resolve_agent
 from ahtbench.web.records import Drops, GameStart, GameStore

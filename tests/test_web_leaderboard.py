@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from ahtbench import leaderboard as lb
-from ahtbench import leaderboard_formats as fmt
+from ahtbench.leaderboard import formats as fmt
 from ahtbench.store import RunKey, RunResult, Store
 from tests.test_leaderboard import _add
 

@@ -11,7 +11,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from ahtbench import bench
+from ahtbench.bench import throughput as bench
 from ahtbench.overcooked.layouts import get_layout
 
 

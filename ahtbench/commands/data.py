@@ -11,8 +11,8 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from ahtbench import humandata
 from ahtbench.evaluate.config import DEFAULT_DB
+from ahtbench.humans import data as humandata
 
 
 def register(subparsers) -> None:
@@ -137,7 +137,7 @@ def run_check(args: argparse.Namespace) -> int:
 
 
 def run_export_human(args: argparse.Namespace) -> int:
-    from ahtbench.web import export
+    from ahtbench.humans import export
 
     if args.format == "jsonl":
         n = export.export_jsonl(args.db, args.out, args.study, args.include_short)

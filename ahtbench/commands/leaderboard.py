@@ -10,11 +10,11 @@ from pathlib import Path
 from rich.console import Console
 
 from ahtbench import leaderboard as lb
-from ahtbench import leaderboard_formats as fmt
 from ahtbench import stats
 from ahtbench.backends import add_backend_arguments, backend_from_args
 from ahtbench.commands.options import add_list_option
 from ahtbench.errors import UserError
+from ahtbench.leaderboard import formats as fmt
 
 
 def register(subparsers) -> None:

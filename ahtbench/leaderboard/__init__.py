@@ -30,7 +30,7 @@ What is shown:
 
 The package: `results` (loading and merging), `ranking`, `paper` (and learning curves),
 `compare`, `refresh`, `audit` (the held-out partners); the formats (`views`, `tables`,
-`charts`, `page`, `documents`) are re-exported by `ahtbench.leaderboard_formats`.
+`charts`, `page`, `documents`) are re-exported by `ahtbench.leaderboard.formats`.
 """
 
 from ahtbench.leaderboard.audit import PartnerAudit, audit_partners

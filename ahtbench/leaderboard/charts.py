@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ahtbench import plots
+from ahtbench.leaderboard import plots
 from ahtbench.leaderboard.paper import Curve
 from ahtbench.leaderboard.ranking import Leaderboard
 from ahtbench.leaderboard.views import _f

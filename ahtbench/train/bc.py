@@ -50,8 +50,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from ahtbench import __version__, humandata
+from ahtbench import __version__
 from ahtbench.errors import UserError
+from ahtbench.humans import data as humandata
 from ahtbench.overcooked.engine import DIRECTION_XY, N_ACTIONS, Action
 from ahtbench.overcooked.layouts import LAYOUTS, Layout, Tile, get_layout
 from ahtbench.overcooked.observe import N_CHANNELS, observe
@@ -351,7 +352,7 @@ def train(
 
 def _code_sha256() -> str:
     digest = hashlib.sha256()
-    for module in ("train/bc.py", "humandata.py", "overcooked/observe.py", "overcooked/engine.py"):
+    for module in ("train/bc.py", "humans/data.py", "overcooked/observe.py", "overcooked/engine.py"):
         digest.update((REPO_ROOT / "ahtbench" / module).read_bytes())
     return digest.hexdigest()
 

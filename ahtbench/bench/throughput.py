@@ -122,7 +122,7 @@ def _version(package: str) -> str:
     return version(package)
 
 
-BUNDLED_MLP = Path(__file__).resolve().parents[1] / "agents" / "examples" / "torch_policy_agent.py"
+BUNDLED_MLP = Path(__file__).resolve().parents[2] / "agents" / "examples" / "torch_policy_agent.py"
 
 
 def bench_evaluate(

@@ -12,7 +12,7 @@ from ahtbench.overcooked import engine
 from ahtbench.overcooked.engine import State
 
 if TYPE_CHECKING:
-    from ahtbench.humandata import HumanGames
+    from ahtbench.humans.data import HumanGames
 
 MISMATCH_KINDS = ("position", "orientation", "held", "pot", "counter", "reward")
 
@@ -83,6 +83,6 @@ def replay(games: HumanGames) -> ReplayResult:
 
 def replay_all() -> list[ReplayResult]:
     """`replay` of every layout of both splits (needs the fetched data)."""
-    from ahtbench.humandata import LAYOUT_NAMES, SPLITS, load
+    from ahtbench.humans.data import LAYOUT_NAMES, SPLITS, load
 
     return [replay(load(name, split)) for split in SPLITS for name in LAYOUT_NAMES.values()]

@@ -563,7 +563,7 @@ def content_sha256(split: str) -> str:
 
 
 # The replay check (`ahtbench data check`) is a module of its own; its names stay importable here.
-from ahtbench.humandata_replay import (  # noqa: E402, F401
+from ahtbench.humans.replay import (  # noqa: E402, F401
     MISMATCH_KINDS,
     ReplayResult,
     replay,

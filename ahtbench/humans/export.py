@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ahtbench import humandata
 from ahtbench.errors import UserError
 from ahtbench.hashing import sha256_file
+from ahtbench.humans import data as humandata
 from ahtbench.overcooked.engine import (
     DIRECTION_XY,
     HORIZON,

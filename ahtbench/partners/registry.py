@@ -195,7 +195,7 @@ def _resolve(target: str, who: str):
         raise UserError(f"partner {who!r}: cannot load its factory {target!r} ({err})") from None
 
 
-REPO_ROOT = Path(__file__).resolve().parent.parent  # relative asset paths start here
+REPO_ROOT = Path(__file__).resolve().parents[2]  # relative asset paths start here
 
 
 def verify_asset(spec: PartnerSpec) -> Path:
