@@ -15,7 +15,8 @@ ones. At ``bwrap`` it also sees only a read-only view of Python, ahtbench and it
 no network, and cannot see the evaluator's processes or outlive it.
 """
 
+from ahtbench.sandbox.base import SandboxAgent
 from ahtbench.sandbox.limits import Limits
-from ahtbench.sandbox.parent import STARTUP_S, Sandbox, SandboxAgent
+from ahtbench.sandbox.parent import STARTUP_S, Sandbox
 
 __all__ = ["STARTUP_S", "Limits", "Sandbox", "SandboxAgent"]

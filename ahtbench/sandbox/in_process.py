@@ -14,13 +14,13 @@ import numpy as np
 from ahtbench.errors import UserError
 from ahtbench.overcooked.engine import N_ACTIONS
 from ahtbench.rollout import InvalidActionError, validate_actions
+from ahtbench.sandbox.base import SandboxBase
 from ahtbench.sandbox.inputs import shared_recorder
 from ahtbench.sandbox.limits import DEFAULT_LIMITS, Limits
-from ahtbench.sandbox.parent import Sandbox
 from ahtbench.submission import Submission, SubmissionError, load_factory
 
 
-class InProcessSandbox(Sandbox):
+class InProcessSandbox(SandboxBase):
     """A `Sandbox` without a process: what `Sandbox(submission, Limits(isolation="none"))` gives."""
 
     def __init__(self, submission: Submission, limits: Limits = DEFAULT_LIMITS) -> None:

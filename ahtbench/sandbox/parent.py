@@ -33,6 +33,7 @@ from ahtbench.overcooked.engine import N_ACTIONS
 from ahtbench.overcooked.layouts import get_layout
 from ahtbench.overcooked.observe import observation_shape
 from ahtbench.sandbox import channel, isolation
+from ahtbench.sandbox.base import SandboxBase
 from ahtbench.sandbox.limits import DEFAULT_LIMITS, Limits
 from ahtbench.submission import Submission, SubmissionError, one_line
 
@@ -41,7 +42,7 @@ STARTUP_S = 60.0
 _NAMESPACE_EXIT_S = 10.0
 
 
-class Sandbox:
+class Sandbox(SandboxBase):
     """Parent side: one submission process; `agent(layout)` gives an `Agent` that plays through it.
 
     Use as a context manager, or call `close()`; both kill the process.
@@ -51,7 +52,7 @@ class Sandbox:
         if cls is Sandbox and limits.isolation == "none":
             from ahtbench.sandbox.in_process import InProcessSandbox
 
-            return super().__new__(InProcessSandbox)
+            return InProcessSandbox(submission, limits)  # not a Sandbox: __init__ is not rerun
         return super().__new__(cls)
 
     def __init__(self, submission: Submission, limits: Limits = DEFAULT_LIMITS) -> None:
@@ -210,18 +211,6 @@ class Sandbox:
         self._proc = None
         shutil.rmtree(self._workdir, ignore_errors=True)
 
-    def __enter__(self) -> Sandbox:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def __del__(self) -> None:
-        try:
-            self.close()
-        except Exception:
-            pass
-
     # -- errors ----------------------------------------------------------------------------------
 
     def _fail(self, message: str) -> SubmissionError:
@@ -365,34 +354,6 @@ class Sandbox:
         if actions.size and (actions.min() < 0 or actions.max() >= N_ACTIONS):
             raise self._fail("wrote invalid actions to the shared action buffer")
         return actions
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        self.send_act(obs)
-        return self.receive_act()
-
-    def agent(self, layout: str) -> SandboxAgent:
-        """The submission's agent for `layout`, as an `Agent`."""
-        return SandboxAgent(self, layout)
-
-
-class SandboxAgent:
-    """An `Agent` view of one layout's agent in a `Sandbox` (send_act/receive_act overlap work)."""
-
-    def __init__(self, sandbox: Sandbox, layout: str) -> None:
-        self.sandbox = sandbox
-        self.layout = layout
-
-    def reset(self, n_games: int, seed: int) -> None:
-        self.sandbox.reset(self.layout, n_games, seed)
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        return self.sandbox.act(obs)
-
-    def send_act(self, *parts: np.ndarray) -> None:
-        self.sandbox.send_act(*parts)
-
-    def receive_act(self) -> np.ndarray:
-        return self.sandbox.receive_act()
 
 
 def _read_child_pid(info_fd: int) -> int | None:
