@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from ahtbench.humans import data as humandata
+from ahtbench.humans.replay import replay
 from ahtbench.overcooked import engine
 from ahtbench.overcooked.engine import POT_EMPTY, Action, CellCode, Direction, Item
 from ahtbench.overcooked.layouts import LAYOUTS
@@ -192,7 +193,7 @@ def test_compare_grids_reports_a_different_tile():
 @pytest.mark.parametrize("layout", LAYOUT_NAMES)
 @pytest.mark.parametrize("split", humandata.SPLITS)
 def test_replay_reproduces_at_least_98_percent_of_transitions(layout, split):
-    result = humandata.replay(humandata.load(layout, split))
+    result = replay(humandata.load(layout, split))
     assert result.agreement >= 0.98
 
 
@@ -227,7 +228,7 @@ def test_replay_with_shuffled_actions_disagrees():
     games = humandata.load("cramped_room", "train")
     rng = np.random.default_rng(0)
     shuffled = humandata.HumanGames(**{**games.__dict__, "actions": rng.permutation(games.actions)})
-    assert humandata.replay(shuffled).agreement < 0.9
+    assert replay(shuffled).agreement < 0.9
 
 
 @pytest.mark.data

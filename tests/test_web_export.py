@@ -11,6 +11,7 @@ import pytest
 from ahtbench.cli import main
 from ahtbench.humans import data as humandata
 from ahtbench.humans import export
+from ahtbench.humans.replay import replay
 from ahtbench.overcooked.engine import HORIZON
 from ahtbench.overcooked.layouts import get_layout
 from ahtbench.web.game import Game
@@ -68,7 +69,7 @@ def test_carroll_export_writes_the_complete_games_only(exported):
 
 def test_carroll_export_replays_exactly_through_the_human_data_converter(exported):
     games = humandata.load("cramped_room", "train")
-    result = humandata.replay(games)
+    result = replay(games)
     assert games.n_trials == 4 and result.n_transitions == 4 * STEPS
     assert result.n_exact == result.n_transitions
 

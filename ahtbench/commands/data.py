@@ -13,6 +13,7 @@ from rich.table import Table
 
 from ahtbench.evaluate.config import DEFAULT_DB
 from ahtbench.humans import data as humandata
+from ahtbench.humans.replay import MISMATCH_KINDS, replay_all
 
 
 def register(subparsers) -> None:
@@ -91,14 +92,14 @@ def run_fetch(args: argparse.Namespace) -> int:
 def run_check(args: argparse.Namespace) -> int:
     from ahtbench.commands.report_bc import markdown_table
 
-    results = humandata.replay_all()
+    results = replay_all()
     columns = (
         "split",
         "layout",
         "transitions",
         "exact",
         "agreement",
-        *humandata.MISMATCH_KINDS,
+        *MISMATCH_KINDS,
         "lagged",
         "cook clipped",
     )
@@ -109,7 +110,7 @@ def run_check(args: argparse.Namespace) -> int:
             str(r.n_transitions),
             str(r.n_exact),
             f"{100 * r.agreement:.2f}%",
-            *(str(r.kinds[k]) for k in humandata.MISMATCH_KINDS),
+            *(str(r.kinds[k]) for k in MISMATCH_KINDS),
             str(r.lagged),
             str(r.cook_clipped),
         ]

@@ -6,7 +6,7 @@ Carroll et al.). `fetch` downloads that sdist with pip (never installs it), extr
 pickles, checks their sha256 and converts them once into ``human-{split}-v1.npz`` in the cache
 (``~/.cache/ahtbench/human_data``, or ``$AHTBENCH_DATA/human_data``). Nothing here is committed.
 
-Conversion choices (each one checked by ``ahtbench data check``, see `replay`):
+Conversion choices (each one checked by ``ahtbench data check``, see `ahtbench.humans.replay`):
 
 * Layouts: the data's grids (``layout`` column) have exactly the tiles of our classic layouts
   (`compare_grids`, checked at conversion); only the start cells differ (`start_cells`): same in
@@ -560,12 +560,3 @@ def content_sha256(split: str) -> str:
             digest.update(f"{key}:{v.dtype.str}:{v.shape}".encode())
             digest.update(v.tobytes())
     return digest.hexdigest()
-
-
-# The replay check (`ahtbench data check`) is a module of its own; its names stay importable here.
-from ahtbench.humans.replay import (  # noqa: E402, F401
-    MISMATCH_KINDS,
-    ReplayResult,
-    replay,
-    replay_all,
-)

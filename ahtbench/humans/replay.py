@@ -4,15 +4,12 @@ recorded joint action through the engine and compare with the recorded next stat
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ahtbench.humans.data import LAYOUT_NAMES, SPLITS, HumanGames, load
 from ahtbench.overcooked import engine
 from ahtbench.overcooked.engine import State
-
-if TYPE_CHECKING:
-    from ahtbench.humans.data import HumanGames
 
 MISMATCH_KINDS = ("position", "orientation", "held", "pot", "counter", "reward")
 
@@ -83,6 +80,4 @@ def replay(games: HumanGames) -> ReplayResult:
 
 def replay_all() -> list[ReplayResult]:
     """`replay` of every layout of both splits (needs the fetched data)."""
-    from ahtbench.humans.data import LAYOUT_NAMES, SPLITS, load
-
     return [replay(load(name, split)) for split in SPLITS for name in LAYOUT_NAMES.values()]

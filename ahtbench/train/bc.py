@@ -352,7 +352,12 @@ def train(
 
 def _code_sha256() -> str:
     digest = hashlib.sha256()
-    for module in ("train/bc.py", "humans/data.py", "overcooked/observe.py", "overcooked/engine.py"):
+    for module in (
+        "train/bc.py",
+        "humans/data.py",
+        "overcooked/observe.py",
+        "overcooked/engine.py",
+    ):
         digest.update((REPO_ROOT / "ahtbench" / module).read_bytes())
     return digest.hexdigest()
 
