@@ -8,8 +8,7 @@ import argparse
 import pytest
 
 from ahtbench import cli
-from ahtbench.commands.options import add_list_option, split_list
-from ahtbench.commands.train_partners import parse_layouts
+from ahtbench.commands.options import add_list_option, parse_layouts, split_list
 from ahtbench.overcooked.layouts import LAYOUTS
 
 TWO_LAYOUTS = ["cramped_room", "forced_coordination"]

@@ -1,12 +1,15 @@
 """One way to pass lists on the command line: every list option (``--layouts``, ``--entries``,
 ``--categories``) takes space-separated values, comma-separated ones, or a mix:
 ``--layouts cramped_room forced_coordination`` and ``--layouts cramped_room,forced_coordination``
-are the same."""
+are the same. `parse_layouts` turns such a list into classic layout names."""
 
 from __future__ import annotations
 
 import argparse
 from collections.abc import Iterable, Sequence
+
+from ahtbench.errors import UserError
+from ahtbench.overcooked.layouts import ALIASES, LAYOUTS
 
 LIST_HELP = "space- or comma-separated"
 
@@ -54,3 +57,16 @@ def add_list_option(
         help=f"{help}; {LIST_HELP}",
         **kwargs,
     )
+
+
+def parse_layouts(text: str | Sequence[str], why: str = "human data exists for") -> list[str]:
+    """Classic layout names (aliases allowed) from a list option's value or a comma-separated
+    text; `why` says why only those."""
+    names = [ALIASES.get(n, n) for n in split_list(text)]
+    unknown = [n for n in names if n not in LAYOUTS]
+    if unknown or not names:
+        raise UserError(
+            f"unknown layout {unknown[0] if unknown else text!r} for --layouts: "
+            f"{why} {', '.join(LAYOUTS)}"
+        )
+    return names

@@ -9,8 +9,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from ahtbench.commands.options import add_list_option
-from ahtbench.commands.train_partners import parse_layouts
+from ahtbench.commands.options import add_list_option, parse_layouts
 from ahtbench.overcooked.layouts import LAYOUTS
 
 

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import argparse
-from collections.abc import Sequence
 from pathlib import Path
 
 from rich.console import Console
 
-from ahtbench.commands.options import add_list_option, split_list
+from ahtbench.commands.options import add_list_option, parse_layouts
 from ahtbench.errors import UserError
-from ahtbench.overcooked.layouts import ALIASES, LAYOUTS
+from ahtbench.overcooked.layouts import LAYOUTS
 
 
 def register(subparsers) -> None:
@@ -86,19 +85,6 @@ def register(subparsers) -> None:
     sp.set_defaults(run=run_self_play)
 
 
-def parse_layouts(text: str | Sequence[str], why: str = "human data exists for") -> list[str]:
-    """Classic layout names (aliases allowed) from a list option's value or a comma-separated
-    text; `why` says why only those."""
-    names = [ALIASES.get(n, n) for n in split_list(text)]
-    unknown = [n for n in names if n not in LAYOUTS]
-    if unknown or not names:
-        raise UserError(
-            f"unknown layout {unknown[0] if unknown else text!r} for --layouts: "
-            f"{why} {', '.join(LAYOUTS)}"
-        )
-    return names
-
-
 def run_bc(args: argparse.Namespace) -> int:
     from ahtbench.train import bc
 
@@ -127,7 +113,7 @@ def run_bc(args: argparse.Namespace) -> int:
 def run_self_play(args: argparse.Namespace) -> int:
     import torch
 
-    from ahtbench.commands.train_reference import training_progress
+    from ahtbench.commands.progress import training_progress
     from ahtbench.partners import SELF_PLAY_INDEX
     from ahtbench.train.entries import BUDGETS
     from ahtbench.train.population import train_held_out_partners
