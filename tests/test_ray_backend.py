@@ -10,12 +10,12 @@ import pytest
 from ahtbench import cli
 from ahtbench.backends import (
     LOCAL,
-    RAY_INSTALL_HINT,
     BackendChoice,
     map_in_order,
     open_backend,
 )
 from ahtbench.backends.files import FileBundle
+from ahtbench.backends.ray_cluster import RAY_INSTALL_HINT
 from ahtbench.errors import UserError
 
 

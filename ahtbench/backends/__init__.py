@@ -33,10 +33,6 @@ from ahtbench.errors import UserError
 
 BACKENDS = ("local", "ray")
 DEFAULT_BACKEND = "local"
-RAY_INSTALL_HINT = (
-    "the ray backend needs Ray, an optional extra: pip install 'ahtbench[ray]' "
-    "(or pip install -e '.[ray]' in a checkout)"
-)
 
 
 @dataclass(frozen=True)

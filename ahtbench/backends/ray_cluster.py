@@ -9,13 +9,16 @@ from collections.abc import Callable
 from concurrent.futures import Future
 from typing import Any
 
-from ahtbench.backends import RAY_INSTALL_HINT
 from ahtbench.errors import UserError
 
 # Ray retries a task whose worker process or node died this many times (application errors
 # are never retried: a submission that fails, fails the same way again).
 MAX_RETRIES = 3
 CONNECT_TIMEOUT_S = 10.0
+RAY_INSTALL_HINT = (
+    "the ray backend needs Ray, an optional extra: pip install 'ahtbench[ray]' "
+    "(or pip install -e '.[ray]' in a checkout)"
+)
 
 
 class BackendError(UserError):
