@@ -209,6 +209,8 @@ def read_manifest(path: str | Path) -> Manifest:
     path = Path(path)
     mpath = manifest_path(path)
     where = f"checkpoint {path}"
+    if not path.is_file() and not mpath.is_file():
+        raise CheckpointError(f"{where} does not exist")
     if not mpath.is_file():
         raise CheckpointError(
             f"{where} has no manifest {mpath.name} beside it; checkpoints are "

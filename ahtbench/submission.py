@@ -10,6 +10,10 @@ Two kinds of submission:
 * a policy checkpoint ``NAME.pt`` with its manifest ``NAME.json`` (see `ahtbench.nets`), played by
   `ahtbench.nets.PolicyAgent` on the layout it was trained for.
 
+An agent file whose ``make_agent(layout, seed=0)`` takes a seed loads any of its training seeds
+(a reference entry is one such file for all of them): ``--agent-seed K`` passes ``seed=K``, and
+the seed is part of the submission's identity (`Submission.agent_seed`).
+
 `inspect_submission` checks a path without running any of its code (the evaluator process never
 imports a submission); `load_factory` runs it and is called only inside the sandbox process.
 """
@@ -34,6 +38,12 @@ CHECKPOINT_SUFFIX = ".pt"
 EXAMPLES_HINT = "see agents/examples/"
 DECLARED_FILES = "AHTBENCH_FILES"
 MAX_MESSAGE = 400
+SEED_PARAMETER = "seed"
+AGENT_SEED_HELP = (
+    "pick training seed K of an agent file whose make_agent(layout, seed=0) takes one: it is "
+    "called as make_agent(layout, seed=K), and a reference entry's file then loads seed K's "
+    "checkpoint (default: make_agent(layout))"
+)
 
 
 class SubmissionError(UserError):
@@ -60,6 +70,8 @@ class Submission:
         layouts: the only layouts it can play (a checkpoint's), or None for any layout.
         files: absolute paths of the files and folders it declares it reads (AHTBENCH_FILES);
             under --isolation bwrap it can read only these besides its own folder.
+        agent_seed: the seed passed as ``make_agent(layout, seed=agent_seed)``, or None for
+            ``make_agent(layout)``.
     """
 
     path: Path
@@ -67,22 +79,30 @@ class Submission:
     sha256: str
     layouts: tuple[str, ...] | None = None
     files: tuple[Path, ...] = ()
+    agent_seed: int | None = None
 
     @property
     def default_name(self) -> str:
-        return self.path.stem
+        seed = "" if self.agent_seed is None else f" seed {self.agent_seed}"
+        return self.path.stem + seed
 
     def describe(self) -> str:
         kind = "agent file" if self.kind == "python" else "checkpoint"
-        return f"{kind} {self.path.name}"
+        seed = "" if self.agent_seed is None else f" (seed {self.agent_seed})"
+        return f"{kind} {self.path.name}{seed}"
 
 
-def inspect_submission(path: str | Path) -> Submission:
+def inspect_submission(path: str | Path, agent_seed: int | None = None) -> Submission:
     """Check that `path` is a submission ahtbench can evaluate, without running its code.
+
+    Args:
+        path: an agent .py file or a checkpoint .pt.
+        agent_seed: the seed its ``make_agent(layout, seed=...)`` is called with (None: none).
 
     Raises:
         SubmissionError: missing path, a directory, an unsupported extension, a Python syntax
-            error, or a checkpoint whose manifest is missing, malformed or does not match.
+            error, a checkpoint whose manifest is missing, malformed or does not match, or an
+            agent seed for a submission that takes none.
     """
     p = Path(path).expanduser()
     if not p.exists():
@@ -96,6 +116,8 @@ def inspect_submission(path: str | Path) -> Submission:
             f"checkpoint .pt inside it ({EXAMPLES_HINT})"
         )
     p = p.resolve()
+    if agent_seed is not None and agent_seed < 0:
+        raise SubmissionError(f"--agent-seed must be 0 or more, got {agent_seed}")
     if p.suffix == PYTHON_SUFFIX:
         source = p.read_bytes()
         try:
@@ -111,8 +133,17 @@ def inspect_submission(path: str | Path) -> Submission:
         except ValueError as err:
             raise SubmissionError(f"agent file {p.name} is not Python source: {err}") from None
         files = declared_files(p, source)
-        return Submission(p, "python", hashlib.sha256(source).hexdigest(), files=files)
+        if agent_seed is not None:
+            check_takes_seed(p, source)
+        sha256 = hashlib.sha256(source).hexdigest()
+        return Submission(p, "python", sha256, files=files, agent_seed=agent_seed)
     if p.suffix == CHECKPOINT_SUFFIX:
+        if agent_seed is not None:
+            raise SubmissionError(
+                f"checkpoint {p.name} is one trained agent and takes no --agent-seed; pass the "
+                "checkpoint of the seed you want, or an agent file whose make_agent(layout, "
+                "seed=0) loads it"
+            )
         from ahtbench.nets import CheckpointError, manifest_path, read_manifest  # imports torch
 
         try:
@@ -167,6 +198,42 @@ def declared_files(path: Path, source: bytes) -> tuple[Path, ...]:
             )
         files.append(target)
     return tuple(dict.fromkeys(files))
+
+
+def check_takes_seed(path: Path, source: bytes) -> None:
+    """Refuse an agent file whose top-level ``def make_agent`` has no `seed` parameter (read from
+    the syntax tree; a make_agent bound some other way is checked when it loads).
+
+    Raises:
+        SubmissionError: no make_agent function, or one without a seed parameter.
+    """
+    body = ast.parse(source, str(path)).body
+    defs = [n for n in body if isinstance(n, ast.FunctionDef) and n.name == "make_agent"]
+    if not defs:
+        bound = {
+            t.id
+            for n in body
+            if isinstance(n, ast.Assign)
+            for t in n.targets
+            if isinstance(t, ast.Name)
+        }
+        bound |= {
+            a.asname or a.name for n in body if isinstance(n, ast.ImportFrom) for a in n.names
+        }
+        if "make_agent" not in bound:
+            raise SubmissionError(_no_seed(path.name))
+        return
+    args = defs[-1].args
+    names = [a.arg for a in (*args.posonlyargs, *args.args, *args.kwonlyargs)]
+    if SEED_PARAMETER not in names and args.kwarg is None:
+        raise SubmissionError(_no_seed(path.name))
+
+
+def _no_seed(filename: str) -> str:
+    return (
+        f"agent file {filename} takes no --agent-seed: give it a make_agent(layout, seed=0) "
+        "that loads training seed `seed`, as agents/reference/sp.py does"
+    )
 
 
 def load_module(path: Path) -> ModuleType:
@@ -277,5 +344,20 @@ def load_factory(submission: Submission) -> Callable[[str], Agent]:
             return PolicyAgent.from_checkpoint(submission.path)
 
         return from_checkpoint
-    make = find_factory(load_module(submission.path), submission.path.name)
-    return lambda layout: check_agent(make(layout), submission.path.name)
+    module = load_module(submission.path)
+    make = find_factory(module, submission.path.name)
+    name = submission.path.name
+    seed = submission.agent_seed
+    if seed is None:
+        return lambda layout: check_agent(make(layout), name)
+    if make is not getattr(module, "make_agent", None) or not _takes_seed(make):
+        raise SubmissionError(_no_seed(name))
+    return lambda layout: check_agent(make(layout, **{SEED_PARAMETER: seed}), name)
+
+
+def _takes_seed(make: Callable) -> bool:
+    try:
+        params = inspect.signature(make).parameters.values()
+    except (TypeError, ValueError):  # no signature to read (a builtin): let the call decide
+        return True
+    return any(p.name == SEED_PARAMETER or p.kind is p.VAR_KEYWORD for p in params)

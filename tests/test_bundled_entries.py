@@ -5,13 +5,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from ahtbench import nets, partners
 from ahtbench.overcooked.layouts import LAYOUTS
 from ahtbench.rollout import play
 from ahtbench.scripted import ScriptedChef
 from ahtbench.submission import inspect_submission, load_factory
-from ahtbench.train.entries import ENTRIES, HELD_OUT_SP_SEEDS
+from ahtbench.train.entries import ENTRIES, HELD_OUT_SP_SEEDS, TRAINING_SEEDS
 
 REFERENCE = partners.REPO_ROOT / "agents" / "reference"
 MAX_CHECKPOINT_BYTES = 2_000_000
@@ -24,6 +25,26 @@ def test_bundled_entry_plays_a_full_episode_through_its_agent_file(layout, key):
     agent = make_agent(layout)
     episodes = play(layout, agent, ScriptedChef(layout), 2, seed=0)
     assert episodes.returns.shape == (2,) and np.isfinite(episodes.returns).all()
+
+
+SEED_CASES = [
+    (layout, key, k)
+    for layout, key in CASES
+    for k in TRAINING_SEEDS[1:]
+    if (REFERENCE / layout / ENTRIES[key].checkpoint_name(k)).is_file()
+]
+
+
+def test_reference_folder_holds_one_agent_file_per_entry():
+    assert sorted(p.stem for p in REFERENCE.glob("*.py")) == sorted(ENTRIES)
+
+
+@pytest.mark.parametrize(("layout", "key", "seed"), SEED_CASES)
+def test_an_entrys_agent_file_loads_each_of_its_training_seeds(layout, key, seed):
+    agent = load_factory(inspect_submission(REFERENCE / f"{key}.py", agent_seed=seed))(layout)
+    stored, _ = nets.load_policy(REFERENCE / layout / ENTRIES[key].checkpoint_name(seed))
+    weights = zip(agent.model.state_dict().values(), stored.state_dict().values(), strict=True)
+    assert all(torch.equal(a, b) for a, b in weights)
 
 
 @pytest.mark.parametrize(("layout", "key"), CASES)

@@ -443,6 +443,33 @@ def test_cli_evaluates_the_random_example_with_the_real_registry(tmp_path):
     assert code == 0 and "random_agent: 2 runs played" in out, err
 
 
+def test_cli_stores_an_agent_seed_as_a_submission_of_its_own(tmp_path):
+    agent = tmp_path / "seeded.py"
+    agent.write_text(
+        "from ahtbench.agent import RandomAgent\n"
+        "def make_agent(layout, seed=0):\n"
+        "    return RandomAgent(layout)\n"
+    )
+    args = [str(agent), "--layouts", "cramped_room", "--partners", "idle/*", "--episodes", "1"]
+    args += ["--db", str(tmp_path / "r.sqlite")]
+    for extra in ([], ["--agent-seed", "1"]):
+        code, out, err = _cli([*args, *extra])
+        assert code == 0, err
+    assert "seeded seed 1: 2 runs played" in out
+    with Store(tmp_path / "r.sqlite") as s:
+        rows = s.submissions()
+    mine = rows[rows["name"].isin(["seeded", "seeded seed 1"])]
+    assert len(mine) == 2 and mine["fingerprint"].nunique() == 2
+
+
+def test_cli_refuses_an_agent_seed_the_file_cannot_take_in_one_line(tmp_path):
+    code, out, err = _cli(
+        [str(EXAMPLES / "random_agent.py"), "--agent-seed", "1", "--db", str(tmp_path / "r.db")]
+    )
+    assert code == 2 and "takes no --agent-seed" in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
 @pytest.mark.slow
 def test_cli_full_evaluation_of_the_random_example(tmp_path):
     code, out, err = _cli([str(EXAMPLES / "random_agent.py"), "--db", str(tmp_path / "r.sqlite")])

@@ -671,9 +671,10 @@ def seeded(tmp_path_factory) -> lb.Results:
         _add(s, "reference:chef", "ahtbench.scripted:ScriptedChef", 160, reference=True)
         _add(s, FLOOR.name, FLOOR.factory, 40, reference=True)
         _add(s, "SP", "/repo/agents/reference/sp.py", SEED_LEVELS[0])
-        for k in (1, 2):
-            _add(s, f"SP seed {k}", f"/repo/agents/reference/sp-seed{k}.py", SEED_LEVELS[k])
-        _add(s, "SP seed 3", "/repo/agents/reference/sp-seed3.py", 300)  # no such seed
+        _add(s, "SP seed 1", "/repo/agents/reference/sp.py", SEED_LEVELS[1])  # --agent-seed 1
+        # stored before an entry was one file: its seeds had files of their own
+        _add(s, "SP seed 2", "/repo/agents/reference/sp-seed2.py", SEED_LEVELS[2])
+        _add(s, "SP seed 3", "/repo/agents/reference/sp.py", 300)  # no such training seed
     return lb.load_results([path])
 
 
@@ -707,16 +708,13 @@ def test_an_entry_with_seed_0_only_is_marked_so(paper):
 
 
 def test_refresh_plan_evaluates_other_seeds_where_their_checkpoints_are(tmp_path):
-    for name in ("sp.py", "sp-seed1.py", "sp-seed2.py", "br8-seed1.py"):
-        (tmp_path / name).write_text("")
+    (tmp_path / "sp.py").write_text("")
     (tmp_path / "coordination_ring").mkdir()
     (tmp_path / "coordination_ring" / "sp-seed1.pt").write_text("")
     (tmp_path / "coordination_ring" / "br8-seed1.pt").write_text("")  # br8.py is missing
     plan = lb.refresh_plan(tmp_path)
     assert plan.seeds == (
-        lb.RefreshRun(
-            "SP seed 1", tmp_path / "sp-seed1.py", ("coordination_ring",), lb.SEED_PARTNERS
-        ),
+        lb.RefreshRun("SP seed 1", tmp_path / "sp.py", ("coordination_ring",), lb.SEED_PARTNERS, 1),
     )
     assert [r.label for r in plan.runs(["cramped_room"])] == ["SP", lb.RANDOM_FLOOR_NAME]
     assert plan.runs(["coord_ring"])[-1].layouts == ("coordination_ring",)
@@ -1078,8 +1076,11 @@ def test_refresh_evaluates_other_training_seeds_with_their_partners_only(tmp_pat
     monkeypatch.setattr(refresh, "SEED_PARTNERS", "circling/*")  # the fake registry has no BC
     entries = tmp_path / "reference"
     (entries / "cramped_room").mkdir(parents=True)
-    for name in ("sp.py", "sp-seed1.py"):
-        shutil.copy(REPO / "agents" / "examples" / "random_agent.py", entries / name)
+    (entries / "sp.py").write_text(
+        "from ahtbench.agent import RandomAgent\n"
+        "def make_agent(layout, seed=0):\n"
+        "    return RandomAgent(layout)\n"
+    )
     (entries / "cramped_room" / "sp-seed1.pt").write_text("")  # only its presence counts here
     db = tmp_path / "r.sqlite"
     argv = ["--refresh", "--entries", str(entries), "--db", str(db), "--out", str(tmp_path / "o")]
@@ -1087,6 +1088,7 @@ def test_refresh_evaluates_other_training_seeds_with_their_partners_only(tmp_pat
     results = lb.load_results([db])
     seed = results.get("SP seed 1")
     assert code == 0 and seed.role == lb.SEED_ROLE and seed.training_seed == 1, err
+    assert seed.fingerprint != results.get("SP").fingerprint  # one file, two submissions
     assert {pid for _, pid in seed.categories} == {"circling/cramped_room-v1"}
     assert "SP seed 1" not in {r.name for r in lb.leaderboard(results).rows}
 

@@ -34,3 +34,17 @@ def test_play_refuses_a_partner_of_another_layout_in_one_line(tmp_path, capsys):
     argv = ["play", "--layout", "coordination_ring", "--agents", "idle,chef/cramped_room-v1"]
     assert main(argv) == 2
     assert "use chef/coordination_ring-v1" in capsys.readouterr().err
+
+
+def test_play_passes_the_agent_seed_to_agent_files_only(tmp_path, capsys):
+    agent = tmp_path / "seeded.py"
+    agent.write_text(
+        "from ahtbench.agent import IdleAgent\n"
+        "def make_agent(layout, seed=0):\n"
+        "    assert seed == 3, f'got seed {seed}'\n"
+        "    return IdleAgent()\n"
+    )
+    argv = ["play", "--agents", f"{agent},{CHECKPOINT}", "--agent-seed", "3"]
+    assert main(argv) == 0, capsys.readouterr().err  # the checkpoint takes no seed: none given
+    assert main(["play", "--agents", f"{agent},idle"]) == 2
+    assert "got seed 0" in capsys.readouterr().err

@@ -200,3 +200,18 @@ def _write_version_1_copy(source, path):
         con.execute(f"INSERT INTO {table} SELECT * FROM src.{table}")
     con.execute("DETACH src")
     con.close()
+
+
+def test_fingerprint_without_an_agent_seed_is_the_one_stored_before_agent_seeds():
+    import hashlib
+    import json
+
+    record = _record(inputs={"/x/w.pt": "b" * 64})
+    blob = json.dumps([record.sha256, sorted(record.inputs.items())]).encode()
+    assert record.fingerprint == hashlib.sha256(blob).hexdigest()
+
+
+def test_each_agent_seed_of_one_file_is_a_submission_of_its_own():
+    record = _record()
+    prints = {replace(record, agent_seed=k).fingerprint for k in (None, 0, 1)}
+    assert len(prints) == 3

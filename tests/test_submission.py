@@ -224,3 +224,71 @@ def test_write_your_agent_example_is_a_valid_submission(tmp_path):
     agent.reset(4, 0)
     actions = np.asarray(agent.act(_obs()))
     assert actions.shape == (4,) and actions.min() >= 0 and actions.max() < 6
+
+
+# -- an agent file's training seeds (--agent-seed) ---------------------------------------------
+
+SEEDED = """
+from ahtbench.agent import IdleAgent
+
+def make_agent(layout, seed=0):
+    agent = IdleAgent()
+    agent.seed = seed
+    return agent
+"""
+
+
+def test_agent_seed_is_passed_to_make_agent(tmp_path):
+    path = _write(tmp_path, SEEDED)
+    assert load_factory(inspect_submission(path, agent_seed=2))("cramped_room").seed == 2
+
+
+def test_without_an_agent_seed_make_agent_gets_the_layout_alone(tmp_path):
+    path = _write(tmp_path, SEEDED.replace("seed=0", "seed='not passed'"))
+    assert load_factory(inspect_submission(path))("cramped_room").seed == "not passed"
+
+
+def test_an_agent_seed_names_the_submission(tmp_path):
+    submission = inspect_submission(_write(tmp_path, SEEDED, "entry.py"), agent_seed=1)
+    assert submission.default_name == "entry seed 1"
+    assert submission.describe() == "agent file entry.py (seed 1)"
+    assert inspect_submission(tmp_path / "entry.py").default_name == "entry"
+
+
+@pytest.mark.parametrize(
+    "source",
+    [
+        "def make_agent(layout): ...\n",
+        "class A:\n    def reset(self, n, s): ...\n    def act(self, o): ...\n",
+    ],
+)
+def test_an_agent_seed_for_a_file_that_takes_none_is_refused_before_it_runs(tmp_path, source):
+    marker = tmp_path / "ran"
+    path = _write(tmp_path, f"open({str(marker)!r}, 'w').close()\n{source}")
+    with pytest.raises(SubmissionError, match="takes no --agent-seed: give it a make_agent"):
+        inspect_submission(path, agent_seed=1)
+    assert not marker.exists()
+
+
+def test_an_agent_seed_for_a_make_agent_bound_otherwise_is_checked_when_it_loads(tmp_path):
+    path = _write(
+        tmp_path, "from ahtbench.agent import IdleAgent\nmake_agent = lambda layout: IdleAgent()\n"
+    )
+    with pytest.raises(SubmissionError, match="takes no --agent-seed"):
+        load_factory(inspect_submission(path, agent_seed=1))
+
+
+def test_an_agent_seed_for_a_checkpoint_is_refused(tmp_path):
+    path, _ = _checkpoint(tmp_path)
+    with pytest.raises(SubmissionError, match="takes no --agent-seed"):
+        inspect_submission(path, agent_seed=1)
+
+
+def test_a_negative_agent_seed_is_refused(tmp_path):
+    with pytest.raises(SubmissionError, match="--agent-seed must be 0 or more"):
+        inspect_submission(_write(tmp_path, SEEDED), agent_seed=-1)
+
+
+def test_a_missing_checkpoint_says_so(tmp_path):
+    with pytest.raises(CheckpointError, match="does not exist"):
+        PolicyAgent.from_checkpoint(tmp_path / "sp-seed7.pt")

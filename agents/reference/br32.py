@@ -1,18 +1,26 @@
-"""Reference entry BR(32): one PPO checkpoint per layout, <layout>/br32.pt, made by
+"""Reference entry BR(32): a PPO best response to the train-visible self-play agents 0-31. One PPO
+checkpoint per layout and training seed, <layout>/br32.pt (seed 0) and <layout>/br32-seed<k>.pt,
+made by
 
-    ahtbench train-reference --layouts <layout> --entries br32 --budget <budget>   # the budget <layout>/br32.json names
+    ahtbench train-reference --layouts <layout> --entries br32 --budget <budget>
 
-Evaluate it as the bundled leaderboard does:
+with the budget <layout>/br32.json names. Evaluate it as the bundled leaderboard does: seed 0 is
+ranked, seeds 1 and 2 play the proxy human for the paper-style table's mean over seeds:
 
     ahtbench evaluate agents/reference/br32.py --name 'BR(32)'
+    ahtbench evaluate agents/reference/br32.py --agent-seed 1 \
+        --name 'BR(32) seed 1' --partners 'human-proxy/*'
 """
 
 from pathlib import Path
 
 from ahtbench.nets import PolicyAgent
+from ahtbench.train.entries import ENTRIES
 
 HERE = Path(__file__).resolve().parent
+ENTRY = ENTRIES["br32"]
 
 
-def make_agent(layout: str) -> PolicyAgent:
-    return PolicyAgent.from_checkpoint(HERE / layout / "br32.pt")
+def make_agent(layout: str, seed: int = 0) -> PolicyAgent:
+    """Training seed `seed` of the entry on `layout` (``--agent-seed`` picks it)."""
+    return PolicyAgent.from_checkpoint(HERE / layout / ENTRY.checkpoint_name(seed))

@@ -199,7 +199,8 @@ def _refresh(plan: lb.RefreshPlan, db: Path, args: argparse.Namespace, err: Cons
         lb.refresh(plan, db)  # raises the UserError that says what is missing
     for run in plan.runs(args.layouts):
         where = f" ({run.partners} on {', '.join(run.layouts)})" if run.partners != "*" else ""
-        err.print(f"evaluating {run.label} ({run.path}){where} into {db}", highlight=False)
+        seed = "" if run.agent_seed is None else f" --agent-seed {run.agent_seed}"
+        err.print(f"evaluating {run.label} ({run.path}{seed}){where} into {db}", highlight=False)
         columns = (
             TextColumn("{task.description}"),
             BarColumn(),

@@ -1,7 +1,9 @@
 """One way to pass lists on the command line: every list option (``--layouts``, ``--entries``,
 ``--categories``) takes space-separated values, comma-separated ones, or a mix:
 ``--layouts cramped_room forced_coordination`` and ``--layouts cramped_room,forced_coordination``
-are the same. `parse_layouts` turns such a list into classic layout names."""
+are the same. `parse_layouts` turns such a list into classic layout names; `add_agent_seed_option`
+is the one ``--agent-seed`` of the commands that play several players (`evaluate` has it from
+`EvalConfig`, with the same help)."""
 
 from __future__ import annotations
 
@@ -10,6 +12,7 @@ from collections.abc import Iterable, Sequence
 
 from ahtbench.errors import UserError
 from ahtbench.overcooked.layouts import ALIASES, LAYOUTS
+from ahtbench.submission import AGENT_SEED_HELP
 
 LIST_HELP = "space- or comma-separated"
 
@@ -70,3 +73,15 @@ def parse_layouts(text: str | Sequence[str], why: str = "human data exists for")
             f"{why} {', '.join(LAYOUTS)}"
         )
     return names
+
+
+def add_agent_seed_option(parser: argparse.ArgumentParser) -> argparse.Action:
+    """``--agent-seed K`` for a command whose players may be agent files: passed to each agent
+    .py file among them (checkpoints, partners and built-ins have no seeds to choose)."""
+    return parser.add_argument(
+        "--agent-seed",
+        type=int,
+        default=None,
+        metavar="K",
+        help=f"{AGENT_SEED_HELP}; passed to every agent .py file among the players",
+    )

@@ -11,6 +11,7 @@ from rich.console import Console
 from rich.live import Live
 
 from ahtbench.agent import IdleAgent, RandomAgent
+from ahtbench.commands.options import add_agent_seed_option
 from ahtbench.errors import UserError
 from ahtbench.overcooked.layouts import get_layout
 from ahtbench.overcooked.render import render_rich
@@ -19,16 +20,23 @@ from ahtbench.rollout import play
 BUILTIN_PLAYERS = {"random": RandomAgent, "idle": IdleAgent}
 
 
-def make_player(name: str, layout: str, stack: contextlib.ExitStack | None = None):
-    """A player by name: a built-in (random, idle), an agent .py file or checkpoint .pt (played
-    in the evaluator's sandbox, closed with `stack`), or a partner id."""
+def make_player(
+    name: str,
+    layout: str,
+    stack: contextlib.ExitStack | None = None,
+    agent_seed: int | None = None,
+):
+    """A player by name: a built-in (random, idle), an agent .py file (given `agent_seed`, as
+    make_agent(layout, seed=agent_seed)) or checkpoint .pt (played in the evaluator's sandbox,
+    closed with `stack`), or a partner id."""
     if name in BUILTIN_PLAYERS:
         return BUILTIN_PLAYERS[name](layout)
     if Path(name).suffix in (".py", ".pt") or Path(name).exists():
         from ahtbench.sandbox import Sandbox
         from ahtbench.submission import inspect_submission
 
-        sandbox = Sandbox(inspect_submission(name))
+        seed = agent_seed if Path(name).suffix == ".py" else None
+        sandbox = Sandbox(inspect_submission(name, seed))
         if stack is not None:
             stack.enter_context(sandbox)
         sandbox.load(layout)  # a checkpoint of another layout fails here, in one line
@@ -69,6 +77,7 @@ def register(subparsers) -> None:
         help="player 0 and player 1, comma-separated (default: random,random)",
     )
     p.add_argument("--seed", type=int, default=0, help="game seed (default: 0)")
+    add_agent_seed_option(p)
     p.add_argument("--render", action="store_true", help="draw the kitchen at every step")
     p.add_argument(
         "--fps", type=float, default=20.0, help="frames per second with --render (default: 20)"
@@ -82,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     if len(names) != 2:
         raise UserError(f"--agents takes two players separated by a comma, got {args.agents!r}")
     with contextlib.ExitStack() as stack:
-        seat0, seat1 = (make_player(n, layout.name, stack) for n in names)
+        seat0, seat1 = (make_player(n, layout.name, stack, args.agent_seed) for n in names)
         return _play(args, layout, names, seat0, seat1)
 
 

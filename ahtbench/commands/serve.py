@@ -7,7 +7,7 @@ import ipaddress
 import re
 import socket
 
-from ahtbench.commands.options import add_list_option
+from ahtbench.commands.options import add_agent_seed_option, add_list_option
 from ahtbench.errors import UserError
 
 DEFAULT_HOST = "127.0.0.1"
@@ -39,6 +39,7 @@ def register(subparsers) -> None:
         "evaluator's sandbox), a reference entry (sp, br8, ...), or reference:chef, random, "
         "idle; NAME=AGENT stores it under NAME (default: reference:chef)",
     )
+    add_agent_seed_option(p)
     p.add_argument(
         "--watch",
         metavar="A,B",
@@ -161,8 +162,8 @@ def build_config(args: argparse.Namespace):
         names = [n.strip() for n in args.watch.split(",")]
         if len(names) != 2 or not all(names):
             raise UserError(f"--watch takes two agents separated by a comma, got {args.watch!r}")
-        watch = tuple(resolve_agent(n, version, limits) for n in names)
-    agents = tuple(resolve_agent(a, version, limits) for a in args.agents)
+        watch = tuple(resolve_agent(n, version, limits, args.agent_seed) for n in names)
+    agents = tuple(resolve_agent(a, version, limits, args.agent_seed) for a in args.agents)
     names = [a.name for a in agents]
     if len(set(names)) != len(names):
         raise UserError(f"--agents names an agent twice ({', '.join(names)}); use NAME=AGENT")

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 from ahtbench.sandbox import Limits
 from ahtbench.stats import CI_METHODS, CI_PARTNERS
+from ahtbench.submission import AGENT_SEED_HELP
 
 # returns of one (partner, layout, seat) have a median standard deviation of 28 points with the
 # bundled behaviour-cloned MLP (9 with the scripted chef), so the 95% CI of a typical (median)
@@ -66,11 +67,16 @@ class EvalConfig:
             "help": "evaluation seed; every run's seed is derived from it and recorded",
         },
     )
+    agent_seed: int | None = field(
+        default=None,
+        metadata={"metavar": "K", "help": AGENT_SEED_HELP},
+    )
     name: str | None = field(
         default=None,
         metadata={
             "metavar": "NAME",
-            "help": "name to store the results under (default: the file name without extension)",
+            "help": "name to store the results under (default: the file name without extension, "
+            "and ' seed K' with --agent-seed K)",
         },
     )
     workers: int | None = field(

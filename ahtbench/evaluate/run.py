@@ -110,7 +110,7 @@ def evaluate(
     if config.workers is not None and config.workers < 1:
         raise UserError(f"--workers must be at least 1, got {config.workers}")
     backend = BackendChoice(config.backend, config.address)
-    submission = inspect_submission(config.path)
+    submission = inspect_submission(config.path, config.agent_seed)
     layouts = resolve_layouts(config.layouts, submission)
     isolation, warning = resolve_isolation(config.isolation)  # auto: bwrap, else process
     if warning:
@@ -144,6 +144,7 @@ def evaluate(
             path=str(submission.path),
             sha256=submission.sha256,
             inputs=inputs,
+            agent_seed=submission.agent_seed,
             ahtbench_version=__version__,
             partner_set_version=partner_set.version,
             is_reference=config.reference,

@@ -11,8 +11,8 @@ What is shown:
 * **Reference entries** are the entries of `ahtbench.train.entries.ENTRIES`, evaluated as
   ``agents/reference/<key>.py`` under their labels (``SP``, ``BR(8)``, ...): their training
   seed 0. They are ranked like any other submission and marked as references. Their training
-  seeds 1 and 2 (``<key>-seed<k>.py``, stored as ``<label> seed <k>``, proxy human only) are
-  never ranked; the paper-style table averages the three seeds.
+  seeds 1 and 2 (the same file with ``--agent-seed k``, stored as ``<label> seed <k>``, proxy
+  human only) are never ranked; the paper-style table averages the three seeds.
 * **Normalizers** are the submissions stored with ``is_reference`` (the built-in scripted chef,
   and anything evaluated with ``--reference``) except the floor. They set each task's reference
   return `R_ref` (the best mean return any of them reached with the partner on the layout,

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import sqlite3
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from ahtbench.backends import LOCAL, BackendChoice
@@ -21,13 +21,15 @@ SEED_PARTNERS = "human-proxy/*"
 
 @dataclass(frozen=True)
 class RefreshRun:
-    """One evaluation of a refresh: an agent file under a label, on some layouts (None: the
-    refresh's) with the held-out partners matching a glob."""
+    """One evaluation of a refresh: an agent file (with --agent-seed `agent_seed`, unless None)
+    under a label, on some layouts (None: the refresh's) with the held-out partners matching a
+    glob."""
 
     label: str
     path: Path
     layouts: tuple[str, ...] | None = None
     partners: str = "*"
+    agent_seed: int | None = None
 
 
 @dataclass(frozen=True)
@@ -58,14 +60,14 @@ class RefreshPlan:
         for seed in self.seeds:
             on = tuple(lay for lay in seed.layouts or () if not wanted or lay in wanted)
             if on:
-                runs.append(RefreshRun(seed.label, seed.path, on, seed.partners))
+                runs.append(replace(seed, layouts=on))
         return tuple(runs)
 
 
 def refresh_plan(entries_dir: Path = ENTRIES_DIR) -> RefreshPlan:
     """The entries' agent files ``<entries_dir>/<key>.py``, found and missing; the random
-    example agent as a floor row; and, for each found entry, its training seeds k >= 1 whose
-    ``<key>-seed<k>.py`` exists, on the layouts with a ``<layout>/<key>-seed<k>.pt``."""
+    example agent as a floor row; and, for each found entry, its training seeds k >= 1 (the same
+    file with --agent-seed k) on the layouts with a ``<layout>/<key>-seed<k>.pt``."""
     found, missing, seeds = [], [], []
     for entry in ENTRIES.values():
         path = entries_dir / entry.agent_file(0)
@@ -75,15 +77,8 @@ def refresh_plan(entries_dir: Path = ENTRIES_DIR) -> RefreshPlan:
         for k in TRAINING_SEEDS[1:]:
             checkpoint = entry.checkpoint_name(k)
             layouts = tuple(lay for lay in LAYOUTS if (entries_dir / lay / checkpoint).is_file())
-            if layouts and (entries_dir / entry.agent_file(k)).is_file():
-                seeds.append(
-                    RefreshRun(
-                        entry.seed_label(k),
-                        entries_dir / entry.agent_file(k),
-                        layouts,
-                        SEED_PARTNERS,
-                    )
-                )
+            if layouts:
+                seeds.append(RefreshRun(entry.seed_label(k), path, layouts, SEED_PARTNERS, k))
     floors = ((RANDOM_FLOOR_NAME, RANDOM_AGENT),) if RANDOM_AGENT.is_file() else ()
     return RefreshPlan(tuple(found), tuple(missing), floors, tuple(seeds))
 
@@ -140,6 +135,7 @@ def evaluate_run(
         layouts=run.layouts,
         partners=run.partners,
         name=run.label,
+        agent_seed=run.agent_seed,
         db=str(db),
         workers=workers,
         backend=backend.name,

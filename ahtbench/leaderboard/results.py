@@ -52,8 +52,8 @@ class StoredSubmission:
         uid: "<file index>:<submission id>", unique over the merged files.
         name: its name in the store.
         role: REFERENCE (a reference entry: its training seed 0), SEED_ROLE (its training
-            seed k >= 1, ``<label> seed <k>`` from ``<key>-seed<k>.py``), FLOOR_ROLE (the floor
-            reference or the random example agent), SUBMISSION or NORMALIZER.
+            seed k >= 1, ``<label> seed <k>`` from ``<key>.py --agent-seed k``), FLOOR_ROLE
+            (the floor reference or the random example agent), SUBMISSION or NORMALIZER.
         kind: python, checkpoint or reference.
         fingerprint: sha256 over the agent and the files it loaded.
         entry: the reference entry's key (``sp``, ``br8``, ...) or None.
@@ -328,10 +328,12 @@ def _shown_versions(subs, preferred: tuple[str, str]) -> tuple[str, str]:
 
 def _entry_of(name: str, path: str) -> tuple[str | None, int | None]:
     """(key, training seed) of the reference entry this submission is (stored under
-    `Entry.seed_label` from `Entry.agent_file`), or (None, None)."""
+    `Entry.seed_label`, evaluated from the entry's one agent file, or from
+    ``<key>-seed<k>.py`` in results stored before an entry was one file), or (None, None)."""
     for entry in ENTRIES.values():
         for k in TRAINING_SEEDS:
-            if name == entry.seed_label(k) and Path(path).name == entry.agent_file(k):
+            files = {entry.agent_file(0), entry.agent_file(k)}
+            if name == entry.seed_label(k) and Path(path).name in files:
                 return entry.key, k
     return None, None
 

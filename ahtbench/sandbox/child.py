@@ -71,7 +71,8 @@ def _child(config: dict) -> None:
     read_fd, write_fd = config["read_fd"], config["write_fd"]
     mem_fd = config["mem_fd"]
     path = Path(config["path"])
-    sub = Submission(path, config["kind"], "", tuple(config["layouts"] or ()) or None)
+    layouts = tuple(config["layouts"] or ()) or None
+    sub = Submission(path, config["kind"], "", layouts, agent_seed=config.get("agent_seed"))
     recorder = InputRecorder(os.getcwd(), (str(path.parent), *config.get("files", ())))
     sys.addaudithook(recorder)
     agents: dict[str, object] = {}

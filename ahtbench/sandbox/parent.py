@@ -103,6 +103,7 @@ class Sandbox(SandboxBase):
             "kind": self.submission.kind,
             "layouts": self.submission.layouts,
             "files": [str(f) for f in self.submission.files],
+            "agent_seed": self.submission.agent_seed,
             "pid_namespace": self.isolation == "bwrap",
         }
         command = [sys.executable, "-m", "ahtbench.sandbox", json.dumps(config)]

@@ -22,11 +22,14 @@ class SubmissionRecord:
     ahtbench_version: str
     partner_set_version: str
     is_reference: bool = False
+    agent_seed: int | None = None  # make_agent(layout, seed=agent_seed); None: make_agent(layout)
 
     @property
     def fingerprint(self) -> str:
-        blob = json.dumps([self.sha256, sorted(self.inputs.items())]).encode()
-        return hashlib.sha256(blob).hexdigest()
+        identity = [self.sha256, sorted(self.inputs.items())]
+        if self.agent_seed is not None:  # so that a file's seeds are submissions of their own
+            identity.append({"agent_seed": self.agent_seed})
+        return hashlib.sha256(json.dumps(identity).encode()).hexdigest()
 
 
 @dataclass(frozen=True)

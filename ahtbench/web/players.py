@@ -67,8 +67,14 @@ class AgentSpec:
         return sub is None or not sub.layouts or layout in sub.layouts
 
 
-def resolve_agent(text: str, partner_set_version: str, limits: Limits | None = None) -> AgentSpec:
+def resolve_agent(
+    text: str,
+    partner_set_version: str,
+    limits: Limits | None = None,
+    agent_seed: int | None = None,
+) -> AgentSpec:
     """Turn one ``--agents`` item into an `AgentSpec`; a sandboxed agent is loaded once here.
+    An agent .py file (a reference entry's too) is made with ``seed=agent_seed`` unless None.
 
     Loading every layout it plays, as ``evaluate`` does, records the files it opens (its
     checkpoints) in its identity and makes a broken agent fail at start-up, not in a game.
@@ -98,14 +104,16 @@ def resolve_agent(text: str, partner_set_version: str, limits: Limits | None = N
         from ahtbench.train.entries import ENTRIES
 
         path = REFERENCE_DIR / f"{spec}.py"
-        name = name or (ENTRIES[spec].label if spec in ENTRIES else spec)
+        if spec in ENTRIES and not name:
+            name = ENTRIES[spec].seed_label(agent_seed or 0)
+        name = name or spec
     elif not path.exists() and "/" not in spec and not path.suffix:
         raise UserError(
             f"unknown agent {spec!r}: pass an agent .py file, a checkpoint .pt, a reference entry "
             f"({', '.join(sorted(p.stem for p in REFERENCE_DIR.glob('*.py')))}) or one of "
             f"{', '.join(BUILTINS)}"
         )
-    submission = inspect_submission(path)
+    submission = inspect_submission(path, agent_seed if path.suffix == ".py" else None)
     from ahtbench.overcooked.layouts import LAYOUTS
 
     with Sandbox(submission, limits or Limits()) as sandbox:
@@ -119,6 +127,7 @@ def resolve_agent(text: str, partner_set_version: str, limits: Limits | None = N
         path=str(submission.path),
         sha256=submission.sha256,
         inputs=inputs,
+        agent_seed=submission.agent_seed,
         ahtbench_version=__version__,
         partner_set_version=partner_set_version,
     )
