@@ -17,6 +17,7 @@ from ahtbench.overcooked import engine
 from ahtbench.overcooked.engine import Action
 from ahtbench.overcooked.layouts import LAYOUTS
 from ahtbench.overcooked.observe import observe
+from ahtbench.partners import bc as bc_play
 from ahtbench.rollout import play
 from ahtbench.train import bc
 
@@ -32,9 +33,9 @@ def _obs(layout: str, n: int = 3, seed: int = 0) -> np.ndarray:
 
 def _checkpoint(tmp_path, layout="cramped_room", stay_bias=0.0, kind="hand"):
     """A small untrained checkpoint with its manifest; stay_bias raises STAY's logit."""
-    n_features = bc.features(_obs(layout)[0], LAYOUTS[layout], kind).shape[1]
+    n_features = bc_play.features(_obs(layout)[0], LAYOUTS[layout], kind).shape[1]
     torch.manual_seed(0)
-    net = bc.make_net(n_features, (8,))
+    net = bc_play.make_net(n_features, (8,))
     with torch.no_grad():
         net[-1].bias[Action.STAY] += stay_bias
     path = tmp_path / f"{layout}.pt"
@@ -43,7 +44,7 @@ def _checkpoint(tmp_path, layout="cramped_room", stay_bias=0.0, kind="hand"):
         "layout": layout,
         "n_features": n_features,
         "config": asdict(bc.BCConfig(features=kind, hidden=(8,))),
-        "play": asdict(bc.PlayConfig()),
+        "play": asdict(bc_play.PlayConfig()),
         "file_sha256": bc._save(net, path),
     }
     path.with_suffix(".json").write_text(json.dumps(manifest))
@@ -53,10 +54,10 @@ def _checkpoint(tmp_path, layout="cramped_room", stay_bias=0.0, kind="hand"):
 # -- features ------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("kind", sorted(bc.FEATURES))
+@pytest.mark.parametrize("kind", sorted(bc_play.FEATURES))
 @pytest.mark.parametrize("layout", LAYOUTS)
 def test_features_have_one_row_per_game_and_no_nans(layout, kind):
-    x = bc.features(_obs(layout)[0], LAYOUTS[layout], kind)
+    x = bc_play.features(_obs(layout)[0], LAYOUTS[layout], kind)
     assert x.shape[0] == 3 and np.isfinite(x).all()
 
 
@@ -64,8 +65,8 @@ def test_features_have_one_row_per_game_and_no_nans(layout, kind):
 def test_hand_features_have_the_same_width_for_both_seats(layout):
     obs = _obs(layout)
     assert (
-        bc.hand_features(obs[0], LAYOUTS[layout]).shape
-        == bc.hand_features(obs[1], LAYOUTS[layout]).shape
+        bc_play.hand_features(obs[0], LAYOUTS[layout]).shape
+        == bc_play.hand_features(obs[1], LAYOUTS[layout]).shape
     )
 
 
@@ -74,8 +75,8 @@ def test_hand_features_ignore_the_urgency_channel():
     urgent = obs.copy()
     urgent[..., 25] = 1
     np.testing.assert_array_equal(
-        bc.hand_features(obs, LAYOUTS["cramped_room"]),
-        bc.hand_features(urgent, LAYOUTS["cramped_room"]),
+        bc_play.hand_features(obs, LAYOUTS["cramped_room"]),
+        bc_play.hand_features(urgent, LAYOUTS["cramped_room"]),
     )
 
 
@@ -83,7 +84,7 @@ def test_grid_features_ignore_the_urgency_channel():
     obs = _obs("cramped_room")[0]
     urgent = obs.copy()
     urgent[..., 25] = 1
-    np.testing.assert_array_equal(bc.grid_features(obs), bc.grid_features(urgent))
+    np.testing.assert_array_equal(bc_play.grid_features(obs), bc_play.grid_features(urgent))
 
 
 def test_validation_split_holds_out_whole_blocks():
@@ -109,24 +110,24 @@ def test_training_is_deterministic_given_the_seed():
 
 
 def test_bc_agent_follows_the_agent_protocol(tmp_path):
-    assert isinstance(bc.BCAgent(_checkpoint(tmp_path)), Agent)
+    assert isinstance(bc_play.BCAgent(_checkpoint(tmp_path)), Agent)
 
 
 def test_bc_agent_returns_one_valid_action_per_game(tmp_path):
-    agent = bc.BCAgent(_checkpoint(tmp_path))
+    agent = bc_play.BCAgent(_checkpoint(tmp_path))
     agent.reset(3, 0)
     actions = agent.act(_obs("cramped_room")[0])
     assert actions.shape == (3,) and ((0 <= actions) & (actions < 6)).all()
 
 
 def test_bc_agent_is_reproducible_given_the_seed(tmp_path):
-    agent = bc.BCAgent(_checkpoint(tmp_path))
+    agent = bc_play.BCAgent(_checkpoint(tmp_path))
     runs = [play("cramped_room", agent, agent, 2, 5).returns for _ in range(2)]
     np.testing.assert_array_equal(*runs)
 
 
 def test_anti_stuck_forbids_the_actions_taken_while_stuck(tmp_path):
-    agent = bc.BCAgent(_checkpoint(tmp_path, stay_bias=50.0), stochastic=False)
+    agent = bc_play.BCAgent(_checkpoint(tmp_path, stay_bias=50.0), stochastic=False)
     agent.reset(1, 0)
     obs = _obs("cramped_room", 1)[0]
     actions = [int(agent.act(obs)[0]) for _ in range(4)]
@@ -134,7 +135,7 @@ def test_anti_stuck_forbids_the_actions_taken_while_stuck(tmp_path):
 
 
 def test_without_anti_stuck_an_agent_may_stay_forever(tmp_path):
-    agent = bc.BCAgent(_checkpoint(tmp_path, stay_bias=50.0), stochastic=False, stuck_steps=0)
+    agent = bc_play.BCAgent(_checkpoint(tmp_path, stay_bias=50.0), stochastic=False, stuck_steps=0)
     agent.reset(1, 0)
     obs = _obs("cramped_room", 1)[0]
     assert [int(agent.act(obs)[0]) for _ in range(6)] == [Action.STAY] * 6
@@ -144,12 +145,12 @@ def test_bc_agent_refuses_a_checkpoint_whose_sha256_differs(tmp_path):
     path = _checkpoint(tmp_path)
     path.write_bytes(path.read_bytes() + b"\0")
     with pytest.raises(UserError, match="sha256"):
-        bc.BCAgent(path)
+        bc_play.BCAgent(path)
 
 
 def test_bc_agent_refuses_another_layout(tmp_path):
     with pytest.raises(UserError, match="plays cramped_room"):
-        bc.BCAgent(_checkpoint(tmp_path), layout="counter_circuit")
+        bc_play.BCAgent(_checkpoint(tmp_path), layout="counter_circuit")
 
 
 # -- bundled checkpoints -------------------------------------------------------------------------
@@ -189,8 +190,8 @@ def test_bc_train_partners_are_train_visible(layout):
 
 @pytest.mark.parametrize("layout", LAYOUTS)
 def test_bundled_bc_pair_delivers_soup(layout):
-    a = bc.BCAgent(bc.checkpoint_path("train", layout))
-    b = bc.BCAgent(bc.checkpoint_path("test", layout))
+    a = bc_play.BCAgent(bc.checkpoint_path("train", layout))
+    b = bc_play.BCAgent(bc.checkpoint_path("test", layout))
     assert play(layout, a, b, 8, 0).returns.sum() > 0
 
 
@@ -261,7 +262,7 @@ def test_training_loader_refuses_human_proxies(layout):
 
 @pytest.mark.parametrize("layout", LAYOUTS)
 def test_training_loader_gives_the_bc_train_partner(layout):
-    assert isinstance(partners.load_for_training(f"bc-train/{layout}-v1"), bc.BCAgent)
+    assert isinstance(partners.load_for_training(f"bc-train/{layout}-v1"), bc_play.BCAgent)
 
 
 # -- with the human data -------------------------------------------------------------------------
@@ -272,7 +273,7 @@ def test_training_loader_gives_the_bc_train_partner(layout):
 @pytest.mark.parametrize("layout", LAYOUTS)
 def test_bc_train_predicts_held_out_humans_better_than_their_action_frequencies(layout):
     games = humandata.load(layout, "test")
-    agent = bc.BCAgent(bc.checkpoint_path("train", layout))
+    agent = bc_play.BCAgent(bc.checkpoint_path("train", layout))
     x, y, _ = bc.dataset(games, agent.feature_kind, drop_joint_waits=True)
     _, ce = bc.evaluate_net(agent.net, x, y)
     freq = np.bincount(y, minlength=6) / y.size

@@ -1,10 +1,11 @@
 """The partners an agent is scored with: the registry of frozen, versioned specs (`registry`),
-the human-bias wrappers and chef variants it builds them from (`biases`).
+the human-bias wrappers and chef variants it builds them from (`biases`), and the player of the
+behaviour-cloned partners (`bc`).
 
 ``ahtbench.partners`` is the registry's interface: `PartnerSet` imports a registry module by
 name (``--registry MODULE``) and this package is the default one, so the registry's names are
-importable from here. The scripted planner the chef partners run is `ahtbench.scripted`; the
-behaviour-cloned partners are played by `ahtbench.train.bc.BCAgent`.
+importable from here. The scripted planner the chef partners run is `ahtbench.scripted`; the BC
+nets are trained by `ahtbench.train.bc`.
 """
 
 from ahtbench.partners.registry import (
