@@ -86,6 +86,21 @@ def _drops():
     return Drops()
 
 
+def test_serve_makes_agent_files_with_the_agent_seed(tmp_path):
+    from ahtbench.web.players import resolve_agent
+
+    agent = tmp_path / "seeded.py"
+    agent.write_text(
+        "from ahtbench.agent import IdleAgent\n"
+        "def make_agent(layout, seed=0):\n"
+        "    assert seed == 2, f'got seed {seed}'\n"
+        "    return IdleAgent()\n"
+    )
+    spec = resolve_agent(str(agent), "test", agent_seed=2)
+    assert spec.name == "seeded seed 2" and spec.record.agent_seed == 2
+    assert resolve_agent("random", "test", agent_seed=2).name == "random"  # a built-in: no seed
+
+
 # -- the game and its records ---------------------------------------------------------------------
 
 
