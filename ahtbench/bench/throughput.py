@@ -1,5 +1,5 @@
-"""Throughput measurements: our engine (and JaxMARL's on the same machine for comparison), and
-a full evaluation of the bundled MLP policy."""
+"""Throughput measurements: our engine (and JaxMARL's on the same machine for comparison), the
+PPO trainer, and a full evaluation of the bundled MLP policy."""
 
 from __future__ import annotations
 
@@ -191,3 +191,51 @@ def bench_evaluate(
     figures["submission"] = str(path)
     figures["engine"] = engine.implementation()
     return figures
+
+
+def bench_train(config, members: int, changes: dict[str, float]) -> dict:
+    """Train `members` self-play PPO agents with `config` (a `train.ppo.PPOConfig`; `changes`
+    are the fields it changed from the defaults), then play each agent with itself, as
+    train-reference checks its self-play thresholds (agent k has seed ``config.seed + k``, the
+    population's seeds for seed 0).
+
+    Returns:
+        Figures: env steps (all members) per second, wall seconds, the last mean return, each
+        seed's self-play return, the run's shape, and which code ran (C kernels or numpy/torch).
+    """
+    import math
+    import os
+    import platform
+
+    from ahtbench.nets import PolicyAgent
+    from ahtbench.train import kernels
+    from ahtbench.train.population import SELF_PLAY_EVAL_GAMES, self_play_return
+    from ahtbench.train.ppo import train
+
+    result = train(config, members=members)
+    returns = [r["episode_return"] for r in result.curve if not math.isnan(r["episode_return"])]
+    env_steps = result.env_steps * members
+    self_play = [
+        self_play_return(config.layout, PolicyAgent(result.net.member(k))) for k in range(members)
+    ]
+    return {
+        "env_steps_per_s": env_steps / result.seconds,
+        "env_steps": env_steps,
+        "members": members,
+        "seconds": result.seconds,
+        "final_return": returns[-1] if returns else None,
+        "self_play_returns": dict(
+            zip(range(config.seed, config.seed + members), self_play, strict=True)
+        ),
+        "self_play_games": SELF_PLAY_EVAL_GAMES,
+        "layout": config.layout,
+        "games": config.games,
+        "rollout_steps": config.rollout_steps,
+        "minibatches": config.minibatches,
+        "shaped_reward_fraction": config.shaped_reward_fraction,
+        "changes": changes,
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+        # which code ran: the C fast paths, or the numpy and torch code they replace
+        "kernels": kernels.status(),
+        "engine": engine.implementation(),
+    }

@@ -198,20 +198,11 @@ def recipe_changes(items: list[str]) -> dict[str, float]:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    import math
-
     import torch
 
     from ahtbench.errors import UserError
-    from ahtbench.nets import PolicyAgent
-    from ahtbench.overcooked import engine
-    from ahtbench.train import kernels
-    from ahtbench.train.population import (
-        SELF_PLAY_EVAL_GAMES,
-        SELF_PLAY_EVAL_SEED,
-        self_play_return,
-    )
-    from ahtbench.train.ppo import PPOConfig, train
+    from ahtbench.train.population import SELF_PLAY_EVAL_GAMES, SELF_PLAY_EVAL_SEED
+    from ahtbench.train.ppo import PPOConfig
 
     shape = {
         name: getattr(args, name) if getattr(args, name) is not None else getattr(PPOConfig, name)
@@ -236,41 +227,14 @@ def run_train(args: argparse.Namespace) -> int:
         **changes,
     )
     console = Console()
-    with console.status(f"training self-play PPO for {config.updates} updates"):
-        result = train(config, members=args.members)
-    returns = [r["episode_return"] for r in result.curve if not math.isnan(r["episode_return"])]
-    env_steps = result.env_steps * args.members
-    # each agent with itself, as train-reference checks its self-play thresholds (seeds are
-    # --seed + k, the population's seeds for --seed 0)
-    with console.status(f"playing each of the {args.members} agents with itself"):
-        self_play = [
-            self_play_return(config.layout, PolicyAgent(result.net.member(k)))
-            for k in range(args.members)
-        ]
-    figures = {
-        "env_steps_per_s": env_steps / result.seconds,
-        "env_steps": env_steps,
-        "members": args.members,
-        "seconds": result.seconds,
-        "final_return": returns[-1] if returns else None,
-        "self_play_returns": dict(
-            zip(range(args.seed, args.seed + args.members), self_play, strict=True)
-        ),
-        "self_play_games": SELF_PLAY_EVAL_GAMES,
-        "layout": config.layout,
-        "threads": args.threads,
-        "games": config.games,
-        "rollout_steps": config.rollout_steps,
-        "minibatches": config.minibatches,
-        "shaped_reward_fraction": config.shaped_reward_fraction,
-        "changes": changes,
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores",
-        # which code ran: the C fast paths, or the numpy and torch code they replace
-        "kernels": kernels.status(),
-        "engine": engine.implementation(),
-    }
+    with console.status(
+        f"training self-play PPO for {config.updates} updates, then playing each of the "
+        f"{args.members} agents with itself"
+    ):
+        figures = bench.bench_train(config, args.members, changes)
+    figures["threads"] = args.threads
     console.print(
-        f"{config.layout}: {env_steps:,} env steps in {result.seconds:.1f} s = "
+        f"{config.layout}: {figures['env_steps']:,} env steps in {figures['seconds']:.1f} s = "
         f"[bold]{figures['env_steps_per_s']:,.0f}[/] env-steps/s; last mean return "
         f"{figures['final_return']}"
     )
