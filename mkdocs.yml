@@ -16,7 +16,7 @@ markdown_extensions:
       permalink: true
 nav:
   - Home: index.md
-  # - Architecture: architecture.md         # from the `house` branch; uncomment once it is merged
+  - Architecture: architecture.md
   - Bring your agent: bring-your-agent.md
   - The game: game.md
   - Partners: partners.md

@@ -204,9 +204,9 @@ def test_train_reference_on_ray_writes_the_local_checkpoint_bytes_and_resumes(
 ):
     import torch
 
+    from ahtbench.backends.training import train_reference
     from ahtbench.hashing import sha256_file
     from ahtbench.train.entries import BUDGETS
-    from ahtbench.train.reference import train_reference
 
     rows: list[tuple] = []
 
@@ -249,9 +249,9 @@ def test_ppo_bc_and_fcp_train_on_ray_to_the_local_bytes(loopback, tmp_path, monk
     population checkpoints at three points (shipped with the agents)."""
     import torch
 
+    from ahtbench.backends.training import train_reference
     from ahtbench.hashing import sha256_file
     from ahtbench.train.entries import BUDGETS
-    from ahtbench.train.reference import train_reference
 
     def train(out: Path, backend: BackendChoice) -> dict[str, str]:
         train_reference(
@@ -285,9 +285,9 @@ def test_resumed_training_tasks_never_run_more_at_once_than_the_cluster_has_cpus
     """Three population groups go on from resume files, on the cluster's two CPUs. A task
     that fetched its resume file with `ray.get` lent its CPU to the next task while it waited,
     so all three ran at once."""
+    from ahtbench.backends.training import train_reference
     from ahtbench.train import runs
     from ahtbench.train.entries import Budget
-    from ahtbench.train.reference import train_reference
 
     budget = Budget("ray-test", sp_steps=24 * 32 * 16, br_steps=32 * 16, games=32, rollout_steps=16)
     monkeypatch.setenv("AHTBENCH_RESUME_EVERY_S", "0")  # a resume file after every update
@@ -330,8 +330,8 @@ def test_resumed_training_tasks_never_run_more_at_once_than_the_cluster_has_cpus
 def test_a_best_response_starts_once_its_own_partners_are_trained(loopback, tmp_path):
     """BR(H_gamma) plays only the low-gamma agents 100-102: it starts when their group of 3
     is in, while the group of 8 that BR(8) needs still trains on the other CPU."""
+    from ahtbench.backends.training import train_reference
     from ahtbench.train.entries import Budget
-    from ahtbench.train.reference import train_reference
 
     budget = Budget(
         "ray-test", sp_steps=40 * 32 * 16, br_steps=4 * 32 * 16, games=32, rollout_steps=16
@@ -362,10 +362,10 @@ def test_a_training_task_lost_with_its_node_resumes_on_the_other_node(
     every checkpoint has the local run's bytes. (The cluster gets a fresh second node.)"""
     import torch
 
+    from ahtbench.backends.training import train_reference
     from ahtbench.hashing import sha256_file
     from ahtbench.train import runs
     from ahtbench.train.entries import Budget
-    from ahtbench.train.reference import train_reference
 
     # best responses of 150 updates (seconds), so that they are still running when it dies
     budget = Budget(

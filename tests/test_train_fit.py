@@ -4,12 +4,13 @@ and shown in the paper-style table (`ahtbench.evaluate.train_fit`)."""
 import numpy as np
 import pytest
 
-from ahtbench import biases, nets
 from ahtbench import leaderboard as lb
-from ahtbench import leaderboard_formats as fmt
+from ahtbench import nets
 from ahtbench.evaluate import EvalConfig, evaluate, train_fit
 from ahtbench.evaluate.pairs import game_seed, partner_seed, play_pair
+from ahtbench.leaderboard import formats as fmt
 from ahtbench.leaderboard.results import RANDOM_AGENT
+from ahtbench.partners import biases
 from ahtbench.train import entries
 from ahtbench.train import reference as ref
 

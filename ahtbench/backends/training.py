@@ -236,6 +236,45 @@ def _write_checkpoints(files: dict[str, bytes], folder: Path) -> None:
         tmp.replace(folder / name)
 
 
+def train_reference(
+    layouts: Sequence[str],
+    entry_keys: Sequence[str],
+    budget,
+    out_root: Path,
+    held_out_dir: Path | None = None,
+    index_path: Path | None = None,
+    progress: Callable[[str, int, dict], None] | None = None,
+    workers: int = 1,
+    threads: int | None = None,
+    training_seeds: Sequence[int] | None = None,
+    backend: BackendChoice | None = None,
+) -> list[dict]:
+    """`ahtbench train-reference` on a backend: local (`train.reference.train_reference`, this
+    process or `workers` processes of one layout each) or ray (every population group and best
+    response one Ray task of `threads` CPUs, `train_reference_on_ray`); same files either way.
+    Arguments as `train.reference.train_reference`'s."""
+    import torch
+
+    from ahtbench.backends import LOCAL
+    from ahtbench.partners import SELF_PLAY_INDEX
+    from ahtbench.train import reference
+    from ahtbench.train.entries import TRAINING_SEEDS
+
+    backend = backend or LOCAL
+    index_path = index_path or SELF_PLAY_INDEX
+    training_seeds = TRAINING_SEEDS if training_seeds is None else training_seeds
+    reference.check_request(layouts, entry_keys, training_seeds)
+    if backend.is_local:
+        return reference.train_reference(
+            layouts, entry_keys, budget, out_root, held_out_dir, index_path, progress,
+            workers, threads, training_seeds,
+        )  # fmt: skip
+    return train_reference_on_ray(
+        backend, layouts, entry_keys, budget, out_root, held_out_dir, index_path, progress,
+        workers, threads or torch.get_num_threads(), training_seeds,
+    )  # fmt: skip
+
+
 def train_reference_on_ray(
     choice: BackendChoice,
     layouts: Sequence[str],

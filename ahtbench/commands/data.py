@@ -9,9 +9,10 @@ from pathlib import Path
 
 from rich.table import Table
 
-from ahtbench import humandata
 from ahtbench.commands import output
 from ahtbench.evaluate.config import DEFAULT_DB
+from ahtbench.humans import data as humandata
+from ahtbench.humans.replay import MISMATCH_KINDS, replay_all
 
 
 def register(subparsers) -> None:
@@ -90,14 +91,14 @@ def run_fetch(args: argparse.Namespace) -> int:
 def run_check(args: argparse.Namespace) -> int:
     from ahtbench.commands.report_bc import markdown_table
 
-    results = humandata.replay_all()
+    results = replay_all()
     columns = (
         "split",
         "layout",
         "transitions",
         "exact",
         "agreement",
-        *humandata.MISMATCH_KINDS,
+        *MISMATCH_KINDS,
         "lagged",
         "cook clipped",
     )
@@ -108,7 +109,7 @@ def run_check(args: argparse.Namespace) -> int:
             str(r.n_transitions),
             str(r.n_exact),
             f"{100 * r.agreement:.2f}%",
-            *(str(r.kinds[k]) for k in humandata.MISMATCH_KINDS),
+            *(str(r.kinds[k]) for k in MISMATCH_KINDS),
             str(r.lagged),
             str(r.cook_clipped),
         ]
@@ -133,7 +134,7 @@ def run_check(args: argparse.Namespace) -> int:
 
 
 def run_export_human(args: argparse.Namespace) -> int:
-    from ahtbench.web import export
+    from ahtbench.humans import export
 
     if args.format == "jsonl":
         n = export.export_jsonl(args.db, args.out, args.study, args.include_short)

@@ -11,12 +11,12 @@ from pathlib import Path
 from rich.console import Console
 
 from ahtbench import leaderboard as lb
-from ahtbench import leaderboard_formats as fmt
 from ahtbench import stats
 from ahtbench.backends import add_backend_arguments, backend_from_args
 from ahtbench.commands import output
 from ahtbench.commands.options import add_list_option
 from ahtbench.errors import UserError
+from ahtbench.leaderboard import formats as fmt
 
 
 def register(subparsers) -> None:
@@ -205,7 +205,8 @@ def _refresh(plan: lb.RefreshPlan, db: Path, args: argparse.Namespace, err: Cons
         lb.refresh(plan, db)  # raises the UserError that says what is missing
     for run in plan.runs(args.layouts):
         where = f" ({run.partners} on {', '.join(run.layouts)})" if run.partners != "*" else ""
-        err.print(f"evaluating {run.label} ({run.path}){where} into {db}", highlight=False)
+        seed = "" if run.agent_seed is None else f" --agent-seed {run.agent_seed}"
+        err.print(f"evaluating {run.label} ({run.path}{seed}){where} into {db}", highlight=False)
         columns = (
             TextColumn("{task.description}"),
             BarColumn(),

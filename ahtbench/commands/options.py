@@ -3,7 +3,9 @@
 One way to pass lists on the command line: every list option (``--layouts``, ``--entries``,
 ``--categories``, ``--allow-path``) takes space-separated values, comma-separated ones, or a mix:
 ``--layouts cramped_room forced_coordination`` and ``--layouts cramped_room,forced_coordination``
-are the same.
+are the same. `parse_layouts` turns such a list into classic layout names; `add_agent_seed_option`
+is the one ``--agent-seed`` of the commands that play several players (`evaluate` has it from
+`EvalConfig`, with the same help).
 
 One set of sandbox limits for every command that runs a submission (`add_sandbox_options`):
 ``--disk-limit``, ``--proc-limit`` and ``--allow-path`` mean the same in evaluate, play and serve.
@@ -13,6 +15,10 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Iterable, Sequence
+
+from ahtbench.errors import UserError
+from ahtbench.overcooked.layouts import ALIASES, LAYOUTS
+from ahtbench.submission import AGENT_SEED_HELP
 
 LIST_HELP = "space- or comma-separated"
 
@@ -100,3 +106,28 @@ def sandbox_limits(args: argparse.Namespace) -> dict:
         "max_processes": args.proc_limit,
         "allowed_paths": tuple(args.allow_path),
     }
+
+
+def parse_layouts(text: str | Sequence[str], why: str = "human data exists for") -> list[str]:
+    """Classic layout names (aliases allowed) from a list option's value or a comma-separated
+    text; `why` says why only those."""
+    names = [ALIASES.get(n, n) for n in split_list(text)]
+    unknown = [n for n in names if n not in LAYOUTS]
+    if unknown or not names:
+        raise UserError(
+            f"unknown layout {unknown[0] if unknown else text!r} for --layouts: "
+            f"{why} {', '.join(LAYOUTS)}"
+        )
+    return names
+
+
+def add_agent_seed_option(parser: argparse.ArgumentParser) -> argparse.Action:
+    """``--agent-seed K`` for a command whose players may be agent files: passed to each agent
+    .py file among them (checkpoints, partners and built-ins have no seeds to choose)."""
+    return parser.add_argument(
+        "--agent-seed",
+        type=int,
+        default=None,
+        metavar="K",
+        help=f"{AGENT_SEED_HELP}; passed to every agent .py file among the players",
+    )

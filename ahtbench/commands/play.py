@@ -11,7 +11,11 @@ from rich.live import Live
 
 from ahtbench.agent import IdleAgent, RandomAgent
 from ahtbench.commands import output
-from ahtbench.commands.options import add_sandbox_options, sandbox_limits
+from ahtbench.commands.options import (
+    add_agent_seed_option,
+    add_sandbox_options,
+    sandbox_limits,
+)
 from ahtbench.errors import UserError
 from ahtbench.overcooked.layouts import get_layout
 from ahtbench.overcooked.render import render_rich
@@ -20,17 +24,24 @@ from ahtbench.rollout import play
 BUILTIN_PLAYERS = {"random": RandomAgent, "idle": IdleAgent}
 
 
-def make_player(name: str, layout: str, stack: contextlib.ExitStack | None = None, limits=None):
-    """A player by name: a built-in (random, idle), an agent .py file, checkpoint .pt or ONNX
-    model .onnx (played in the evaluator's sandbox with `limits`, closed with `stack`), or a
-    partner id."""
+def make_player(
+    name: str,
+    layout: str,
+    stack: contextlib.ExitStack | None = None,
+    limits=None,
+    agent_seed: int | None = None,
+):
+    """A player by name: a built-in (random, idle), an agent .py file (given `agent_seed`, as
+    make_agent(layout, seed=agent_seed)), checkpoint .pt or ONNX model .onnx (played in the
+    evaluator's sandbox with `limits`, closed with `stack`), or a partner id."""
     if name in BUILTIN_PLAYERS:
         return BUILTIN_PLAYERS[name](layout)
     if Path(name).suffix in (".py", ".pt", ".onnx") or Path(name).exists():
         from ahtbench.sandbox import Limits, Sandbox
         from ahtbench.submission import inspect_submission
 
-        sandbox = Sandbox(inspect_submission(name), limits or Limits())
+        seed = agent_seed if Path(name).suffix == ".py" else None
+        sandbox = Sandbox(inspect_submission(name, seed), limits or Limits())
         if stack is not None:
             stack.enter_context(sandbox)
         sandbox.load(layout)  # a checkpoint of another layout fails here, in one line
@@ -72,6 +83,7 @@ def register(subparsers) -> None:
         help="player 0 and player 1, comma-separated (default: random,random)",
     )
     p.add_argument("--seed", type=int, default=0, help="game seed (default: 0)")
+    add_agent_seed_option(p)
     p.add_argument("--render", action="store_true", help="draw the kitchen at every step")
     p.add_argument(
         "--fps", type=float, default=20.0, help="frames per second with --render (default: 20)"
@@ -90,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
 
     limits = Limits(**sandbox_limits(args))
     with contextlib.ExitStack() as stack:
-        seat0, seat1 = (make_player(n, layout.name, stack, limits) for n in names)
+        seat0, seat1 = (make_player(n, layout.name, stack, limits, args.agent_seed) for n in names)
         return _play(args, layout, names, seat0, seat1)
 
 

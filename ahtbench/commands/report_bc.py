@@ -8,8 +8,7 @@ from pathlib import Path
 from rich.table import Table
 
 from ahtbench.commands import output
-from ahtbench.commands.options import add_list_option
-from ahtbench.commands.train_partners import parse_layouts
+from ahtbench.commands.options import add_list_option, parse_layouts
 from ahtbench.overcooked.layouts import LAYOUTS
 
 

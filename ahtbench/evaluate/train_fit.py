@@ -147,7 +147,8 @@ def evaluate_train_fit(
     Raises:
         UserError: a partner that is held out (never a training partner).
     """
-    from ahtbench import biases, nets
+    from ahtbench import nets
+    from ahtbench.partners import biases
 
     written = 0
     with Store(db) as store:

@@ -19,7 +19,8 @@ declares must lie inside its folder, and its processes and writable space are ca
 level and the machine allow (docs/threat-model.md says which).
 """
 
+from ahtbench.sandbox.base import SandboxAgent
 from ahtbench.sandbox.limits import Limits
-from ahtbench.sandbox.parent import STARTUP_S, Sandbox, SandboxAgent
+from ahtbench.sandbox.parent import STARTUP_S, Sandbox
 
 __all__ = ["STARTUP_S", "Limits", "Sandbox", "SandboxAgent"]

@@ -27,7 +27,6 @@ from pathlib import Path
 import torch
 
 from ahtbench import nets
-from ahtbench.backends import LOCAL, BackendChoice
 from ahtbench.errors import UserError
 from ahtbench.partners import (
     REGISTRY,
@@ -164,6 +163,28 @@ def train_best_response(
     )
 
 
+def check_request(
+    layouts: Sequence[str], entry_keys: Sequence[str], training_seeds: Sequence[int]
+) -> None:
+    """Refuse, in one line and before anything trains, unknown entries or training seeds and an
+    entry naming a partner that is held out or unknown.
+
+    Raises:
+        UserError
+    """
+    unknown = [k for k in entry_keys if k not in ENTRIES]
+    if unknown:
+        raise UserError(f"unknown entry {unknown[0]!r}: choose from {', '.join(ENTRIES)}")
+    for layout in layouts:
+        for key in entry_keys:
+            check_partners(ENTRIES[key], layout)
+    if not training_seeds or set(training_seeds) - set(TRAINING_SEEDS):
+        raise UserError(
+            f"training seeds must be among {', '.join(map(str, TRAINING_SEEDS))}; "
+            f"got {', '.join(map(str, training_seeds)) or 'none'}"
+        )
+
+
 def train_reference(
     layouts: Sequence[str],
     entry_keys: Sequence[str],
@@ -175,9 +196,10 @@ def train_reference(
     workers: int = 1,
     threads: int | None = None,
     training_seeds: Sequence[int] = TRAINING_SEEDS,
-    backend: BackendChoice = LOCAL,
 ) -> list[dict]:
-    """Train what the entries need on each layout and write their checkpoints.
+    """Train what the entries need on each layout and write their checkpoints, in this process
+    (or `workers` processes of one layout each); `ahtbench.backends.training.train_reference`
+    also runs them on a Ray cluster, with the same files.
 
     Per layout: the self-play agents that the entries need (existing checkpoints are reused)
     under `out_root/<layout>/population/`, then each entry as `out_root/<layout>/<key>.pt`
@@ -191,40 +213,11 @@ def train_reference(
         workers: layouts trained at once, each in its own process.
         threads: torch threads per worker process (default: leave torch's setting).
         training_seeds: which of TRAINING_SEEDS to train every entry for.
-        backend: local (this process, or `workers` processes of one layout each) or ray (every
-            population group and best response one Ray task of `threads` CPUs; see
-            `ahtbench.backends.training`).
 
     Returns:
         one summary row per entry: layout, entry, label, path, env steps, wall time.
     """
-    unknown = [k for k in entry_keys if k not in ENTRIES]
-    if unknown:
-        raise UserError(f"unknown entry {unknown[0]!r}: choose from {', '.join(ENTRIES)}")
-    for layout in layouts:
-        for key in entry_keys:
-            check_partners(ENTRIES[key], layout)
-    if not training_seeds or set(training_seeds) - set(TRAINING_SEEDS):
-        raise UserError(
-            f"training seeds must be among {', '.join(map(str, TRAINING_SEEDS))}; "
-            f"got {', '.join(map(str, training_seeds)) or 'none'}"
-        )
-    if not backend.is_local:
-        from ahtbench.backends.training import train_reference_on_ray
-
-        return train_reference_on_ray(
-            backend,
-            layouts,
-            entry_keys,
-            budget,
-            out_root,
-            held_out_dir,
-            index_path,
-            progress,
-            workers,
-            threads or torch.get_num_threads(),
-            training_seeds,
-        )
+    check_request(layouts, entry_keys, training_seeds)
     jobs = [
         (layout, tuple(entry_keys), budget, out_root, held_out_dir, tuple(training_seeds))
         for layout in layouts
