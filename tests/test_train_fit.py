@@ -100,5 +100,27 @@ def test_a_partner_without_weights_here_is_reported_missing_and_skipped(stored, 
     shutil.copytree(out / "cramped_room", copy / "cramped_room")
     (copy / "cramped_room" / "population" / "sp-s0.pt").unlink()
     (plan,) = train_fit.plan_train_fit(copy, ["cramped_room"], ["br-hspeed"], [0])
-    assert plan.missing == ("sp-s0/cramped_room-v1",)
+    assert "sp-s0/cramped_room-v1" in plan.unavailable and "not on this machine" in plan.unavailable
     assert train_fit.evaluate_train_fit([plan], tmp_path / "r.sqlite", copy) == 0
+
+
+def test_a_partner_rebuilt_to_other_weights_is_not_played(stored, tmp_path):
+    """Population weights are rebuilt per machine: another agent under the same id is refused."""
+    import shutil
+
+    out, _, _, _ = stored
+    copy = tmp_path / "entries"
+    shutil.copytree(out / "cramped_room", copy / "cramped_room")
+    population = copy / "cramped_room" / "population"
+    shutil.copyfile(population / "sp-s0-half.pt", population / "sp-s0.pt")
+    (plan,) = train_fit.plan_train_fit(copy, ["cramped_room"], ["br-hspeed"], [0])
+    assert "not the ones it trained with" in plan.unavailable
+
+
+def test_best_responses_record_the_sha256_of_every_partner(stored):
+    out, _, _, _ = stored
+    extra = nets.read_manifest(out / "cramped_room" / "br-hspeed.pt").extra
+    population = out / "cramped_room" / "population"
+    assert extra["partner_sha256"] == {
+        "sp-s0/cramped_room-v1": nets.read_manifest(population / "sp-s0.pt").sha256
+    }

@@ -247,11 +247,10 @@ def _refresh_train_fit(plan: lb.RefreshPlan, db: Path, args: argparse.Namespace,
 
     layouts = [ALIASES.get(x, x) for x in args.layouts] if args.layouts else list(LAYOUTS)
     fits = train_fit.plan_train_fit(args.entries, layouts)
-    for fit in (f for f in fits if f.missing):
+    for fit in (f for f in fits if f.unavailable):
         err.print(
             f"train fit of {train_fit.train_fit_name(fit.entry, fit.training_seed)} on "
-            f"{fit.layout} skipped: {len(fit.missing)} training partners' weights are not on this "
-            f"machine (e.g. {fit.missing[0]}); ahtbench train-reference rebuilds them",
+            f"{fit.layout} skipped: {fit.unavailable}",
             highlight=False,
         )
     kwargs = {"episodes": args.episodes} if args.episodes else {}

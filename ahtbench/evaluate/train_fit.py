@@ -56,7 +56,9 @@ class FitPlan:
     checkpoint: Path
     partners: tuple[str, ...]  # partner ids; (SELF,) for SP
     speeds: tuple[float, ...]
-    missing: tuple[str, ...]  # partners whose weights are not on this machine
+    unavailable: str | None = None
+    """why its training partners cannot be played here (None: they can): a population agent
+    whose weights are not on this machine, or differ from the ones it trained with"""
 
 
 def plan_train_fit(
@@ -80,12 +82,31 @@ def plan_train_fit(
                     continue  # no trained checkpoint here: nothing to fit
                 partners = tuple(extra.get("partners") or ()) or (SELF,)
                 speeds = tuple(float(s) for s in extra.get("speeds") or (1.0,))
-                files = [_population_file(entries_dir, p, layout) for p in partners]
-                missing = tuple(
-                    p for p, f in zip(partners, files, strict=True) if f and not f.is_file()
-                )
-                plans.append(FitPlan(entry, k, layout, path, partners, speeds, missing))
+                why = _unavailable(entries_dir, layout, partners, extra.get("partner_sha256"))
+                plans.append(FitPlan(entry, k, layout, path, partners, speeds, why))
     return plans
+
+
+def _unavailable(
+    entries_dir: Path, layout: str, partners: Sequence[str], trained_with: dict | None
+) -> str | None:
+    """Why these training partners cannot be played as the entry met them, or None.
+
+    Population weights are rebuilt on each machine, and a rebuilt agent need not be the same
+    bits, so a population partner is played only if its weights are the ones the entry's
+    manifest records (`partner_sha256`). A registered partner is checked by the registry itself
+    against the sha256 it pins."""
+    for pid in partners:
+        path = _population_file(entries_dir, pid, layout)
+        if path is None:
+            continue
+        if not path.is_file():
+            return f"the weights of {pid} are not on this machine (ahtbench train-reference)"
+        if not trained_with or pid not in trained_with:
+            return "its manifest does not record the sha256 of the partners it trained with"
+        if sha256_file(path) != trained_with[pid]:
+            return f"the weights of {pid} here are not the ones it trained with"
+    return None
 
 
 def _population_file(entries_dir: Path, partner_id: str, layout: str) -> Path | None:
@@ -141,8 +162,8 @@ def evaluate_train_fit(
     seed: int = DEFAULT_SEED,
     progress: Callable[[str], None] | None = None,
 ) -> int:
-    """Play and store every run of `plans` not yet stored (plans with missing partners are
-    skipped: say so with `plan.missing`); returns the number of runs written.
+    """Play and store every run of `plans` not yet stored (plans whose partners are
+    `unavailable` are skipped: say why); returns the number of runs written.
 
     Raises:
         UserError: a partner that is held out (never a training partner).
@@ -153,7 +174,7 @@ def evaluate_train_fit(
     written = 0
     with Store(db) as store:
         for plan in plans:
-            if plan.missing:
+            if plan.unavailable:
                 continue
             record = _record(plan, entries_dir)
             sub = store.submission_id(record)

@@ -157,6 +157,8 @@ def train_best_response(
             "label": entry.label,
             "training_seed": training_seed,
             "partners": ids,
+            # what each partner was, so that its train fit is played with the same weights
+            "partner_sha256": {i: registry.get_spec(i).sha256 for i in ids},
             "speeds": list(entry.speeds),
             **recipe_extra(layout, budget),
         },
