@@ -28,6 +28,7 @@ COMMAND_MODULES = (
     "ahtbench.commands.leaderboard",
     "ahtbench.commands.store",
     "ahtbench.commands.serve",
+    "ahtbench.commands.layouts",
 )
 
 
