@@ -34,7 +34,7 @@ from ahtbench.backends import LOCAL, BackendChoice, map_in_order
 from ahtbench.errors import UserError
 from ahtbench.hashing import sha256_file
 from ahtbench.overcooked.engine import DELIVERY_REWARD
-from ahtbench.overcooked.layouts import LAYOUTS
+from ahtbench.overcooked.layouts import LAYOUTS, registered_kitchen
 
 if TYPE_CHECKING:
     import pandas
@@ -97,7 +97,8 @@ class PartnerSpec:
         id: ``<family>/<layout>-v<N>``.
         category: a `Category`.
         split: a `Split`.
-        layout: the layout name (a key of `LAYOUTS`); must match the id.
+        layout: the layout name (a key of `LAYOUTS`, or a registered custom kitchen's name,
+            see `ahtbench.kitchens`); must match the id.
         factory: ``"module:attr"`` of a callable ``factory(layout, **params) -> Agent``.
         params: the factory's keyword arguments (bias parameters; for an asset-backed partner
             also whatever locates its file), as sorted (name, value) pairs; a mapping is
@@ -130,7 +131,7 @@ class PartnerSpec:
                 f"partner id {self.id!r} names layout {match['layout']!r} but the "
                 f"spec's layout is {self.layout!r}"
             )
-        if self.layout not in LAYOUTS:
+        if self.layout not in LAYOUTS and registered_kitchen(self.layout) is None:
             raise ValueError(f"partner {self.id!r}: unknown layout {self.layout!r}")
         for name, kind in (("category", Category), ("split", Split)):
             value = getattr(self, name)

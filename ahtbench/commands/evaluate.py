@@ -47,7 +47,9 @@ def register(subparsers) -> None:
         elif f.name == "layouts":
             add_list_option(p, "--layouts", metavar="LAYOUT", help=help_text)
         elif hints[f.name] is bool:
-            p.add_argument(f"--{f.name}", action="store_true", help=help_text)
+            p.add_argument(
+                f"--{f.name.replace('_', '-')}", dest=f.name, action="store_true", help=help_text
+            )
         else:
             default = f.default
             choices = f.metadata.get("choices")
@@ -104,11 +106,14 @@ def run(args: argparse.Namespace) -> int:
             start=lambda total: bar.update(task, total=total, description="evaluating"),
             advance=advance,
             note=lambda text: bar.update(task, description=text),
+            say=lambda text: err.print(text, highlight=False, soft_wrap=True),
         )
         evaluation = evaluate(config, progress=progress)
     wall = time.perf_counter() - started
     for table in summary_tables(evaluation):
         out.print(table)
+    for note in evaluation.summary.get("notes", []):
+        out.print(note, highlight=False, soft_wrap=True)
     played = 2 * (len(evaluation.pairs) - evaluation.skipped)
     skipped = f" ({2 * evaluation.skipped} already stored)" if evaluation.skipped else ""
     out.print(

@@ -16,8 +16,12 @@ from rich.table import Table
 from ahtbench import partners, stats
 from ahtbench.backends import add_backend_arguments, backend_from_args
 from ahtbench.errors import UserError
+from ahtbench.evaluate.partner_set import PartnerSet
+from ahtbench.kitchens import partner_set as kitchen_partners
+from ahtbench.kitchens import registry as kitchens
 from ahtbench.overcooked.layouts import LAYOUTS, get_layout
 from ahtbench.partners import Category, Split
+from ahtbench.train.entries import BUDGETS
 
 SHOW_EPISODES = 20
 CHEF = "chef/{layout}-v1"
@@ -38,7 +42,17 @@ def register(subparsers) -> None:
         help="list partners as a table (or JSON)",
         description="List registered partners, filtered by any of the options.",
     )
-    ls.add_argument("--layout", help="only partners on this layout")
+    ls.add_argument(
+        "--layout",
+        help="only partners on this layout; a grid file shows the held-out set built for that "
+        "kitchen (docs/kitchens.md)",
+    )
+    ls.add_argument(
+        "--partner-budget",
+        choices=tuple(BUDGETS),
+        default="full",
+        help="with a grid file: the budget of the self-play partners to show (default: full)",
+    )
     ls.add_argument("--split", choices=[s.value for s in Split], help="only this split")
     ls.add_argument("--category", choices=[c.value for c in Category], help="only this category")
     ls.add_argument("--json", action="store_true", help="print the specs as JSON")
@@ -126,8 +140,38 @@ def _params_text(spec: partners.PartnerSpec) -> str:
     return ", ".join(f"{k}={v}" for k, v in spec.params) or "-"
 
 
+def _kitchen_specs(args: argparse.Namespace) -> tuple[list, str, list[str]] | None:
+    """(specs, set version, notes) of a custom kitchen's set, or None for a classic layout."""
+    if args.layout is None:
+        return None
+    layout = kitchens.resolve(args.layout)
+    if not kitchens.is_custom(layout.name):
+        return None
+    notes = [kitchen_partners.NO_HUMAN_PROXY.format(kitchen=layout.name)]
+    budget = args.partner_budget
+    if not kitchen_partners.self_play_index(layout.name, budget).is_file():
+        budget = None
+        notes.append(
+            f"its 2 held-out self-play partners ({args.partner_budget} budget) are not trained "
+            "yet: the first `ahtbench evaluate --layouts FILE` trains them"
+        )
+    chosen = PartnerSet(kitchen_partners.registry_name(layout.name, budget))
+    specs = [
+        s
+        for s in chosen.specs.values()
+        if (args.split is None or s.split == args.split)
+        and (args.category is None or s.category == args.category)
+    ]
+    return specs, chosen.version, notes
+
+
 def run_list(args: argparse.Namespace) -> int:
-    specs = partners.select(_layout_name(args.layout), args.split, args.category)
+    kitchen = _kitchen_specs(args)
+    if kitchen is None:
+        specs = partners.select(_layout_name(args.layout), args.split, args.category)
+        version, notes = f"v{partners.PARTNER_SET_VERSION}", []
+    else:
+        specs, version, notes = kitchen
     if args.json:
         print(json.dumps([s.to_dict() for s in specs], indent=2))
         return 0
@@ -135,7 +179,7 @@ def run_list(args: argparse.Namespace) -> int:
     # Long ids fold rather than being cut, so they stay whole; descriptions only where they fit.
     described = console.width >= 140
     table = Table(
-        title=f"{len(specs)} partners (partner set v{partners.PARTNER_SET_VERSION})",
+        title=f"{len(specs)} partners (partner set {version})",
         box=box.SIMPLE_HEAD,
     )
     table.add_column("id", overflow="fold", ratio=3)
@@ -149,6 +193,8 @@ def run_list(args: argparse.Namespace) -> int:
         row = [s.id, str(s.category), split, _params_text(s)]
         table.add_row(*row, *([s.description] if described else []))
     console.print(table)
+    for note in notes:
+        console.print(note, highlight=False, soft_wrap=True)
     return 0
 
 

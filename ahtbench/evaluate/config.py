@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 from ahtbench.sandbox import Limits
 from ahtbench.stats import CI_METHODS, CI_PARTNERS
+from ahtbench.train.entries import BUDGETS
 
 # returns of one (partner, layout, seat) have a median standard deviation of 28 points with the
 # bundled behaviour-cloned MLP (9 with the scripted chef), so the 95% CI of a typical (median)
@@ -112,6 +113,21 @@ class EvalConfig:
     registry: str = field(
         default=DEFAULT_PARTNERS_MODULE,
         metadata={"metavar": "MODULE", "help": "Python module of the partner registry"},
+    )
+    partner_budget: str = field(
+        default="full",
+        metadata={
+            "choices": tuple(BUDGETS),
+            "help": "on a custom kitchen (a grid file): the training budget of its two held-out "
+            "self-play partners, trained once and cached (default: full, minutes on 2 cores; "
+            "smoke for tests and trials)",
+        },
+    )
+    no_train: bool = field(
+        default=False,
+        metadata={
+            "help": "on a custom kitchen: leave out its self-play partners instead of training them"
+        },
     )
     reference: bool = field(
         default=False,

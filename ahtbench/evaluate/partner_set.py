@@ -16,15 +16,20 @@ class PartnerSet:
     The module provides ``PARTNERS`` (id -> spec with ``id``, ``category``, ``split``,
     ``layout``), ``PARTNER_SET_VERSION`` and ``build(id) -> Agent``, and optionally
     ``fingerprint()`` (a hash of every spec), which `version` includes so that results stored
-    against a changed spec are never resumed.
+    against a changed spec are never resumed. ``module:argument`` names the object that the
+    module's ``partner_registry(argument)`` returns, with the same attributes (one custom
+    kitchen's set: `ahtbench.kitchens.partner_set`).
     """
 
     def __init__(self, module: str = DEFAULT_PARTNERS_MODULE) -> None:
         self.module_name = module
+        name, _, argument = module.partition(":")
         try:
-            self.module = importlib.import_module(module)
+            self.module = importlib.import_module(name)
         except ImportError as err:
-            raise UserError(f"cannot import the partner registry {module!r}: {err}") from None
+            raise UserError(f"cannot import the partner registry {name!r}: {err}") from None
+        if argument:
+            self.module = self.module.partner_registry(argument)
         self.version = str(self.module.PARTNER_SET_VERSION)
         if callable(getattr(self.module, "fingerprint", None)):
             self.version += f"+{self.module.fingerprint()[:12]}"

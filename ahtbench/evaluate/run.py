@@ -30,7 +30,9 @@ from ahtbench.evaluate.shipped import import_shipped
 from ahtbench.evaluate.summary import summarize
 from ahtbench.evaluate.workers import Task, _Players, play_tasks, submission_files
 from ahtbench.hashing import sha256_file
-from ahtbench.overcooked.layouts import LAYOUTS, get_layout
+from ahtbench.kitchens import partner_set as kitchen_partners
+from ahtbench.kitchens import registry as kitchens
+from ahtbench.overcooked.layouts import LAYOUTS
 from ahtbench.sandbox import Limits, Sandbox
 from ahtbench.sandbox.isolation import resolve as resolve_isolation
 from ahtbench.store import Store, SubmissionRecord, now
@@ -40,27 +42,28 @@ from ahtbench.submission import Submission, SubmissionError, inspect_submission
 @dataclass(frozen=True)
 class Progress:
     """Callbacks for a progress display: start(total runs), advance(runs, episodes), note(text),
-    warn(one line; default: printed to stderr)."""
+    warn(one line; default: printed to stderr), say(a line to keep, e.g. how long training
+    takes; default: printed to stderr)."""
 
     start: Callable[[int], None] = lambda total: None
     advance: Callable[[int, int], None] = lambda runs, episodes: None
     note: Callable[[str], None] = lambda text: None
     warn: Callable[[str], None] = lambda text: print(f"warning: {text}", file=sys.stderr)
+    say: Callable[[str], None] = lambda text: print(text, file=sys.stderr)
 
 
 def resolve_layouts(requested: Iterable[str] | None, submission: Submission) -> tuple[str, ...]:
-    """Canonical layout names to evaluate on (classic layouts only: partners exist for those)."""
+    """Canonical layout names to evaluate on: classic layouts, or one custom kitchen (a grid
+    file, checked playable and registered under ``<stem>_<hash8>``, `ahtbench.kitchens`)."""
     if not requested:
         return submission.layouts or tuple(LAYOUTS)
-    names = []
-    for name in requested:
-        layout = get_layout(name)
-        if layout.name not in LAYOUTS:
-            raise UserError(
-                f"layout {name!r} has no partners; held-out partners exist for {', '.join(LAYOUTS)}"
-            )
-        if layout.name not in names:
-            names.append(layout.name)
+    names = [layout.name for layout in kitchens.resolve_all(requested)]
+    custom = [n for n in names if kitchens.is_custom(n)]
+    if custom and len(names) > 1:
+        raise UserError(
+            f"evaluate a custom kitchen on its own: its partner set is built for it alone "
+            f"(got {', '.join(names)}); run one command per custom kitchen"
+        )
     if submission.layouts and set(names) - set(submission.layouts):
         raise UserError(
             f"{submission.describe()} plays only {', '.join(submission.layouts)}; "
@@ -116,6 +119,19 @@ def evaluate(
     if warning:
         progress.warn(warning)
     config = replace(config, isolation=isolation)
+    if partner_set is None and kitchens.is_custom(layouts[0]):
+        kitchen = layouts[0]
+        partner_set = PartnerSet(
+            kitchen_partners.prepare(
+                kitchen,
+                config.partner_budget,
+                train=not config.no_train,
+                say=progress.say,
+                progress=lambda row: progress.note(
+                    f"training self-play partners: {row['env_steps']:,} env steps"
+                ),
+            )
+        )
     partner_set = partner_set or PartnerSet(config.registry)
     specs = partner_set.held_out(layouts, config.partners)
     for spec in specs:  # a partner that cannot be built (a missing asset) fails before any run
@@ -183,6 +199,11 @@ def evaluate(
                 split.add(run(more))
             summary = summarize(store, sub_id, pairs, partner_set.version, references, ci=config.ci)
             summary["seed"] = config.seed
+            summary["notes"] = [
+                kitchen_partners.NO_HUMAN_PROXY.format(kitchen=lay)
+                for lay in layouts
+                if kitchens.is_custom(lay)
+            ]
             summary["isolation"] = config.isolation
     finally:
         players.close()

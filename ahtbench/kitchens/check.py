@@ -258,3 +258,11 @@ def solo_delivery_steps(layout: Layout, seat: int, blocked: set[int] = frozenset
                 fastest = min(served.values())
                 best = fastest if best is None else min(best, fastest)
     return best
+
+
+def counters_in_reach(layout: Layout) -> int:
+    """Empty counters that at least one cook can reach (where items can be put down)."""
+    touched = set()
+    for start in layout.starts:
+        touched |= _touching(layout, _floor_region(layout, start))
+    return len(touched & set(layout.cells_of(Tile.COUNTER).tolist()))

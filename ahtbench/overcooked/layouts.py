@@ -11,6 +11,8 @@ from __future__ import annotations
 import ast
 import difflib
 import functools
+import hashlib
+import re
 import textwrap
 from dataclasses import dataclass
 from enum import IntEnum
@@ -20,6 +22,7 @@ from types import MappingProxyType
 import numpy as np
 
 from ahtbench.errors import UserError
+from ahtbench.native import cache_dir
 
 
 class Tile(IntEnum):
@@ -267,9 +270,50 @@ def get_layout(name_or_path: str | Layout) -> Layout:
         return LAYOUTS[key]
     if Path(name_or_path).is_file():
         return load_layout_file(name_or_path)
+    kitchen = registered_kitchen(name_or_path)
+    if kitchen is not None:
+        return kitchen
     close = difflib.get_close_matches(name_or_path, [*LAYOUTS, *ALIASES], n=1)
     hint = f"did you mean {close[0]!r}? " if close else ""
     raise LayoutError(
         f"unknown layout {name_or_path!r}: {hint}available: {', '.join(LAYOUTS)} "
         "(or a path to a grid file)"
     )
+
+
+# --- custom kitchens, by name ----------------------------------------------------------------
+# A custom kitchen that a command evaluates or trains on is registered under
+# ``<file stem>_<first 8 hex digits of its content sha256>`` and its grid kept in the cache, so
+# that every process (evaluation workers, the sandboxed submission, trainers) resolves that name
+# with `get_layout` as it resolves a classic one. `ahtbench.kitchens.registry` writes them.
+KITCHEN_NAME = re.compile(r"^[a-z0-9_]+_[0-9a-f]{8}$")
+
+
+def grid_sha256(rows: tuple[str, ...]) -> str:
+    """sha256 of a grid's rows (one line each): a kitchen's content hash, whatever its name."""
+    return hashlib.sha256(("\n".join(rows) + "\n").encode()).hexdigest()
+
+
+def kitchen_grid_path(name: str) -> Path:
+    """Where the grid of the custom kitchen `name` is kept."""
+    return cache_dir() / "kitchens" / name / "grid.txt"
+
+
+def registered_kitchen(name: str) -> Layout | None:
+    """The registered custom kitchen of that name, or None where there is none.
+
+    Raises:
+        LayoutError: its kept grid no longer matches the hash in its name.
+    """
+    if not KITCHEN_NAME.match(name):
+        return None
+    path = kitchen_grid_path(name)
+    if not path.is_file():
+        return None
+    layout = parse_grid(path.read_text(), name)
+    if not grid_sha256(layout.rows).startswith(name.rsplit("_", 1)[1]):
+        raise LayoutError(
+            f"the kept grid of kitchen {name!r} ({path}) differs from its hash; delete that "
+            "folder and run the command on the grid file again"
+        )
+    return layout
