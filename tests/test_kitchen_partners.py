@@ -154,3 +154,46 @@ def test_evaluate_refuses_a_custom_kitchen_beside_a_classic_one(cache, grid_file
         == 2
     )
     assert "on its own" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("kind", UNPLAYABLE)
+def test_train_reference_refuses_an_unplayable_grid(kind, cache, tmp_path, capsys):
+    path = tmp_path / f"{kind}.txt"
+    path.write_text(UNPLAYABLE[kind][0])
+    args = ["train-reference", "--layouts", str(path), "--out", str(tmp_path / "out")]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and UNPLAYABLE[kind][1] in err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("kind", UNPLAYABLE)
+def test_serve_refuses_an_unplayable_grid(kind, cache, tmp_path, capsys):
+    path = tmp_path / f"{kind}.txt"
+    path.write_text(UNPLAYABLE[kind][0])
+    assert main(["serve", "--agents", "random", "--layouts", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and UNPLAYABLE[kind][1] in err
+
+
+def test_train_reference_plan_on_a_kitchen_names_it_by_stem_and_hash(cache, grid_file, capsys):
+    args = ["train-reference", "--layouts", str(grid_file), "--entries", "sp", "--plan"]
+    assert main(args) == 0
+    kitchen = kitchens.resolve(str(grid_file)).name
+    assert kitchen in capsys.readouterr().out
+
+
+def test_train_reference_trains_on_a_kitchen_into_its_named_folder(cache, grid_file, tmp_path):
+    from ahtbench import nets
+
+    out = tmp_path / "entries"
+    args = ["train-reference", "--layouts", str(grid_file), "--entries", "sp", "--seeds", "0"]
+    assert main([*args, "--budget", "smoke", "--out", str(out)]) == 0
+    kitchen = kitchens.resolve(str(grid_file)).name
+    assert nets.read_manifest(out / kitchen / "sp.pt").layout == kitchen
+
+
+def test_train_reference_refuses_held_out_partners_of_a_kitchen(cache, grid_file, tmp_path, capsys):
+    args = ["train-reference", "--layouts", str(grid_file), "--held-out-partners", str(tmp_path)]
+    assert main(args) == 2
+    assert "ahtbench evaluate --layouts FILE" in capsys.readouterr().err

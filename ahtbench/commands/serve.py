@@ -124,6 +124,7 @@ def is_loopback(host: str) -> bool:
 def build_config(args: argparse.Namespace):
     """Check the options and resolve the agents (loading each once) into a `ServeConfig`."""
     from ahtbench.evaluate.partner_set import PartnerSet
+    from ahtbench.kitchens import require_playable
     from ahtbench.overcooked.engine import HORIZON
     from ahtbench.overcooked.layouts import LAYOUTS, get_layout
     from ahtbench.sandbox import Limits
@@ -150,6 +151,7 @@ def build_config(args: argparse.Namespace):
     layouts = []
     for name in args.layouts:
         layout = get_layout(name)
+        require_playable(layout)  # an unplayable grid is named as such, not just as custom
         if layout.name not in LAYOUTS:
             raise UserError(f"--layouts: use the classic layouts ({', '.join(LAYOUTS)})")
         if layout.name not in layouts:

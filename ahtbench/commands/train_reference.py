@@ -13,9 +13,9 @@ from rich.table import Table
 from rich.text import Text
 
 from ahtbench.backends import add_backend_arguments, backend_from_args
-from ahtbench.commands.options import add_list_option
-from ahtbench.commands.train_partners import parse_layouts
+from ahtbench.commands.options import add_list_option, split_list
 from ahtbench.errors import UserError
+from ahtbench.kitchens import registry as kitchens
 from ahtbench.overcooked.layouts import LAYOUTS
 
 
@@ -35,7 +35,8 @@ def register(subparsers) -> None:
         "--layouts",
         default=["cramped_room"],
         metavar="LAYOUT",
-        help=f"layouts (default: cramped_room; all: {','.join(LAYOUTS)})",
+        help=f"layouts (default: cramped_room; all: {','.join(LAYOUTS)}), or grid files of "
+        "custom kitchens, trained into <out>/<stem>_<hash8> (docs/kitchens.md)",
     )
     add_list_option(
         p,
@@ -164,10 +165,13 @@ def run(args: argparse.Namespace) -> int:
     if args.workers < 1 or args.threads < 1:
         raise UserError("--workers and --threads must be at least 1")
     seeds = _seeds(args.seeds)
-    layouts = parse_layouts(
-        args.layouts,
-        why="best responses load their self-play partners from the partner registry, which covers",
-    )
+    layouts = [layout.name for layout in kitchens.resolve_all(split_list(args.layouts))]
+    custom = [name for name in layouts if kitchens.is_custom(name)]
+    if custom and args.held_out_partners is not None:
+        raise UserError(
+            f"--held-out-partners trains the classic held-out set; a custom kitchen's "
+            f"({custom[0]}) is trained by `ahtbench evaluate --layouts FILE`"
+        )
     console = Console()
     if args.plan:
         _print_plan(
