@@ -11,6 +11,7 @@ from ahtbench.evaluate.partner_set import PartnerSet
 from ahtbench.kitchens import check, generate
 from ahtbench.kitchens import partner_set as kitchen_partners
 from ahtbench.kitchens import registry as kitchens
+from ahtbench.leaderboard.results import BUNDLED_DB
 from ahtbench.partners import Category
 from tests.test_evaluate import EXAMPLES
 from tests.test_kitchens import UNPLAYABLE
@@ -112,6 +113,8 @@ def test_evaluate_on_a_new_kitchen_trains_its_partners_once(
     first = json.loads((tmp_path / "first.json").read_text())
     assert {t["partner_id"].split("/")[0] for t in first["tasks"]} >= {"sp-s1000-smoke"}
 
+    _check_boards(grid_file, tmp_path / "first.sqlite", capsys)
+
     def no_training(*args, **kwargs):
         raise AssertionError("the second evaluation trained")
 
@@ -122,6 +125,22 @@ def test_evaluate_on_a_new_kitchen_trains_its_partners_once(
     second = json.loads((tmp_path / "second.json").read_text())
     assert second["overall"] == first["overall"]
     assert second["partner_set_version"] == first["partner_set_version"]
+
+
+def _check_boards(grid_file, db, capsys):
+    """The kitchen's own board has a column named by stem and hash and says there is no proxy
+    human; the classic board, with the bundled results merged in, never shows the kitchen."""
+    kitchen = kitchens.resolve(str(grid_file)).name
+    board = ["leaderboard", "--format", "csv", "--db"]
+    assert main([*board, str(db), "--layouts", str(grid_file)]) == 0
+    assert f",layout:{kitchen}," in capsys.readouterr().out
+    assert main(["leaderboard", "--db", str(db), "--layouts", str(grid_file)]) == 0
+    assert f"no human-proxy partner on {kitchen}" in capsys.readouterr().out
+    assert main([*board, str(BUNDLED_DB), str(db)]) == 0
+    out = capsys.readouterr().out
+    assert ",layout:cramped_room," in out and kitchen not in out
+    assert main([*board, str(db), "--layouts", str(grid_file), "cramped_room"]) == 2
+    assert "on its own" in capsys.readouterr().err
 
 
 def test_evaluate_no_train_leaves_the_self_play_partners_out(cache, grid_file, tmp_path, capsys):

@@ -158,3 +158,13 @@ def test_layouts_generate_writes_a_kitchen_that_check_accepts(tmp_path, capsys):
 def test_layouts_generate_refuses_a_bad_size(size, capsys):
     assert main(["layouts", "generate", "--seed", "0", "--size", size]) == 2
     assert "--size" in capsys.readouterr().err
+
+
+def test_docs_check_example_is_what_check_prints():
+    from pathlib import Path
+
+    page = (Path(__file__).parent.parent / "docs" / "kitchens.md").read_text()
+    blocks = [b for b in page.split("\n\n") if b.startswith("    ")]
+    grid = "\n".join(line[4:] for line in blocks[0].splitlines())
+    printed = blocks[1].splitlines()[1].strip()
+    assert check(parse_grid(grid, "my_kitchen")).summary() == printed

@@ -41,7 +41,13 @@ def register(subparsers) -> None:
         help="results files to show, merged (default: the bundled leaderboard/results.sqlite "
         f"plus {lb.USER_DB} where it exists; with --refresh: leaderboard/results.sqlite)",
     )
-    add_list_option(p, "--layouts", metavar="LAYOUT", help="only these layouts (default: all)")
+    add_list_option(
+        p,
+        "--layouts",
+        metavar="LAYOUT",
+        help="only these layouts (default: all five); a grid file or custom kitchen name shows "
+        "that kitchen's own board (docs/kitchens.md)",
+    )
     add_list_option(
         p,
         "--categories",
@@ -150,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
         study = report.study_report(paths, None if args.human == "*" else args.human)
         view, csv_text = report.study_view(study), report.study_csv(study)
         return _emit_single(view, csv_text, formats, out_dir, out, err)
-    results = lb.load_results(paths)
+    results = lb.load_results(paths, layout=_custom_kitchen(args.layouts))
 
     if args.compare and len(args.compare) != 2:  # an ordering (compare_chain refuses one name)
         chain = lb.compare_chain(results, args.compare, args.layouts, args.categories)
@@ -186,6 +192,26 @@ def run(args: argparse.Namespace) -> int:
         if f in text:
             sys.stdout.write(text[f]())
     return 0
+
+
+def _custom_kitchen(layouts: list[str] | None) -> str | None:
+    """The custom kitchen that --layouts names (its own board: its partner set is its own), or
+    None for classic layouts.
+
+    Raises:
+        UserError: a custom kitchen beside other layouts.
+    """
+    from ahtbench.leaderboard.results import kitchen_key
+    from ahtbench.overcooked.layouts import LAYOUTS
+
+    keys = [kitchen_key(name) for name in layouts or ()]
+    custom = [k for k in keys if k not in LAYOUTS]
+    if custom and len(set(keys)) > 1:
+        raise UserError(
+            f"show a custom kitchen on its own (--layouts {custom[0]}): its partner set is its "
+            "own, and it never enters the classic ranking"
+        )
+    return custom[0] if custom else None
 
 
 def _refresh(plan: lb.RefreshPlan, db: Path, args: argparse.Namespace, err: Console) -> None:

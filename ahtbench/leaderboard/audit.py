@@ -11,12 +11,12 @@ from dataclasses import dataclass
 from ahtbench import stats
 from ahtbench.evaluate.references import CHEF
 from ahtbench.leaderboard.results import (
-    LAYOUTS_ORDER,
     REFERENCE,
     Results,
     StoredSubmission,
     TaskKey,
     _category_rank,
+    layout_order,
     resolve_layouts,
 )
 
@@ -98,7 +98,7 @@ def audit_partners(
         kinds |= s.categories
     every = results.categories()
     tasks = {t for s in results.submissions for t in s.tasks(layouts, every)}
-    order = sorted(tasks, key=lambda t: (LAYOUTS_ORDER[t[0]], _category_rank(kinds[t]), t[1]))
+    order = sorted(tasks, key=lambda t: (layout_order(t[0]), _category_rank(kinds[t]), t[1]))
     audits = []
     for task in order:
         audits.append(

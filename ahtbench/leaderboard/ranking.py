@@ -10,6 +10,7 @@ import numpy as np
 
 from ahtbench import stats
 from ahtbench.evaluate import BOOTSTRAP_REPS, STATS_SEED, game_seed
+from ahtbench.kitchens.partner_set import NO_HUMAN_PROXY
 from ahtbench.leaderboard.results import (
     FLOOR_ROLE,
     LAYOUTS_ORDER,
@@ -18,10 +19,10 @@ from ahtbench.leaderboard.results import (
     StoredSubmission,
     TaskKey,
     _category_rank,
+    layout_order,
     resolve_categories,
     resolve_layouts,
 )
-from ahtbench.overcooked.layouts import LAYOUTS
 
 # Evaluation seeds are recorded as per-layout hashes (`evaluate.game_seed`); seeds below this
 # are recognised and shown as the number the user passed.
@@ -104,6 +105,8 @@ class Provenance:
     random_state: int = STATS_SEED
     ci: str = stats.CI_PARTNERS
     floor: str = ""
+    notes: tuple[str, ...] = ()
+    """one line each, e.g. that a custom kitchen has no human-proxy partner"""
 
 
 @dataclass(frozen=True)
@@ -173,7 +176,7 @@ def leaderboard(
             _known(floors.get((lay, pid))),
         )
         for lay, pid in sorted(
-            all_tasks, key=lambda t: (LAYOUTS_ORDER[t[0]], _category_rank(kinds[t]), t[1])
+            all_tasks, key=lambda t: (layout_order(t[0]), _category_rank(kinds[t]), t[1])
         )
     )
     rows = []
@@ -218,7 +221,7 @@ def _row(
     groups: dict[str, list[int]] = {"all": list(range(len(tasks)))}
     for c in sorted(set(cats), key=_category_rank):
         groups[f"category:{c}"] = [i for i, x in enumerate(cats) if x == c]
-    for lay in [x for x in LAYOUTS if any(t[0] == x for t in tasks)]:
+    for lay in sorted({t[0] for t in tasks}, key=layout_order):
         groups[f"layout:{lay}"] = [i for i, t in enumerate(tasks) if t[0] == lay]
     strata = [(t[0], c) for t, c in zip(tasks, cats, strict=True)]
     agg = stats.aggregate(cells, normalizers, floor_means, strata, groups, ci, reps, random_state)
@@ -303,4 +306,7 @@ def _provenance_of(
         random_state=random_state,
         ci=ci,
         floor=results.floor.name if results.floor else "",
+        notes=tuple(
+            NO_HUMAN_PROXY.format(kitchen=lay) for lay in layouts if lay not in LAYOUTS_ORDER
+        ),
     )

@@ -37,6 +37,11 @@ SEED_ROLE = "seed"  # a reference entry's training seed k >= 1: in the paper tab
 
 LAYOUTS_ORDER = {name: i for i, name in enumerate(LAYOUTS)}
 
+
+def layout_order(name: str) -> tuple[int, str]:
+    """Sort key of a layout: the classic five in their order, then custom kitchens by name."""
+    return LAYOUTS_ORDER.get(name, len(LAYOUTS)), name
+
 Cell = tuple[str, str, int]  # (layout, partner id, seat)
 TaskKey = tuple[str, str]  # (layout, partner id)
 
@@ -155,7 +160,7 @@ class Results:
         """(layout, partner) -> best mean return (seats weighted equally) of any normalizer."""
         best: dict[TaskKey, float] = {}
         for s in self.normalizers:
-            for task in s.tasks(LAYOUTS, self.categories()):
+            for task in s.tasks(self.stored_layouts(), self.categories()):
                 best[task] = max(best.get(task, -math.inf), s.task_mean(task))
         return {task: round(mean, NORMALIZER_DIGITS) for task, mean in best.items()}
 
@@ -167,13 +172,18 @@ class Results:
             return {}
         return {
             task: round(floor.task_mean(task), NORMALIZER_DIGITS)
-            for task in floor.tasks(LAYOUTS, self.categories())
+            for task in floor.tasks(self.stored_layouts(), self.categories())
         }
 
     def layouts(self) -> tuple[str, ...]:
-        """Layouts with results, in the classic order."""
+        """Layouts with results of ranked rows, in `layout_order`."""
         have = {cell[0] for s in self.ranked for cell in s.cells}
-        return tuple(lay for lay in LAYOUTS if lay in have)
+        return tuple(sorted(have, key=layout_order))
+
+    def stored_layouts(self) -> tuple[str, ...]:
+        """Layouts with results of any shown submission (normalizers too), in `layout_order`."""
+        have = {cell[0] for s in self.submissions for cell in s.cells}
+        return tuple(sorted(have, key=layout_order))
 
     def categories(self) -> tuple[str, ...]:
         """Partner categories with results, in `partners.Category` order."""
@@ -201,7 +211,11 @@ def _shown(path: Path) -> str:
         return str(path)
 
 
-def load_results(paths: Sequence[str | Path], versions: tuple[str, str] | None = None) -> Results:
+def load_results(
+    paths: Sequence[str | Path],
+    versions: tuple[str, str] | None = None,
+    layout: str | None = None,
+) -> Results:
     """Read and merge results files (see the module docstring for what is shown).
 
     Args:
@@ -209,6 +223,8 @@ def load_results(paths: Sequence[str | Path], versions: tuple[str, str] | None =
         versions: the (ahtbench version, partner-set version) to show when the files have it
             (default: `current_versions()`); otherwise the pair with the most submissions
             (ties: the newest) is shown.
+        layout: a custom kitchen's name: show the versions of the submissions played on it
+            (each custom kitchen has its own partner set, never mixed with the classic one).
 
     Raises:
         UserError: a file that is missing, not a results file, or holds no finished runs.
@@ -259,6 +275,14 @@ def load_results(paths: Sequence[str | Path], versions: tuple[str, str] | None =
     total = len(subs)
     subs = subs.drop_duplicates(key, keep="first")
     subs = subs.sort_values(["created", "source", "id"])
+    if layout is not None:
+        on_it = subs["uid"].isin(set(eps.loc[eps["layout"] == layout, "uid"]))
+        if not on_it.any():
+            raise UserError(
+                f"no results on {layout} in {', '.join(sources)}; evaluate an agent on it first "
+                "(ahtbench evaluate AGENT --layouts FILE)"
+            )
+        subs = subs[on_it]
     versions = _shown_versions(subs, current_versions() if versions is None else versions)
     same = (subs["ahtbench_version"] == versions[0]) & (subs["partner_set_version"] == versions[1])
     subs = subs[same].drop_duplicates("name", keep="last").sort_values(["source", "id"])
@@ -355,8 +379,8 @@ def resolve_layouts(results: Results, requested: Sequence[str] | None) -> tuple[
         return have
     names = []
     for name in requested:
-        key = ALIASES.get(name, name)
-        if key not in LAYOUTS:
+        key = kitchen_key(name)
+        if key not in LAYOUTS and key not in have:
             raise UserError(f"unknown layout {name!r}; choose from {', '.join(LAYOUTS)}")
         if key not in have:
             raise UserError(
@@ -364,7 +388,20 @@ def resolve_layouts(results: Results, requested: Sequence[str] | None) -> tuple[
                 f"{', '.join(have)}"
             )
         names.append(key)
-    return tuple(lay for lay in LAYOUTS if lay in names)
+    return tuple(sorted(set(names), key=layout_order))
+
+
+def kitchen_key(name: str) -> str:
+    """A layout's name as stored: a classic name (aliases allowed), a custom kitchen's name, or
+    a grid file's kitchen name (``<stem>_<hash8>``, `ahtbench.kitchens.registry`)."""
+    key = ALIASES.get(name, name)
+    if key in LAYOUTS or not Path(name).is_file():
+        return key
+    from ahtbench.kitchens.registry import kitchen_name
+    from ahtbench.overcooked.layouts import load_layout_file
+
+    layout = load_layout_file(name)
+    return kitchen_name(layout.name, layout.rows)
 
 
 def resolve_categories(results: Results, requested: Sequence[str] | None) -> tuple[str, ...]:

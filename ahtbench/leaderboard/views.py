@@ -115,6 +115,7 @@ def provenance_text(p: Provenance) -> str:
     ]
     if p.hidden:
         parts.append(f"{p.hidden} older or other-version submissions not shown")
+    parts.extend(p.notes)
     return " · ".join(parts)
 
 
