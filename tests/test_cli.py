@@ -52,9 +52,11 @@ def test_help_lists_subcommands(capsys):
     assert "play" in out and "bench" in out
 
 
-def test_train_reference_with_a_layout_outside_the_registry_exits_2_with_one_line(capsys, tmp_path):
+def test_train_reference_with_an_unplayable_grid_exits_2_with_one_line(capsys, tmp_path):
+    # a grid file is trained on (docs/kitchens.md) once it is playable; this one has no
+    # reachable dish pile
     grid = tmp_path / "mini.layout"
-    grid.write_text("XXPXX\nO1  O\nX  2X\nXDXSX\n")
+    grid.write_text("XXPXX\nO1  O\nX  2X\nXXXSX\nXXDXX\n")
     assert main(["train-reference", "--layouts", str(grid), "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "partner registry" in err
+    assert len(err.splitlines()) == 1 and "dish pile" in err
