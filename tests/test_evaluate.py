@@ -383,10 +383,13 @@ def test_partner_glob_matching_nothing_is_a_user_error(tmp_path, partners):
         _run(_config(tmp_path, partners="zzz*"), partners)
 
 
-def test_layout_without_partners_is_a_user_error(tmp_path, partners):
+def test_layout_outside_a_given_registry_is_a_user_error(tmp_path, partners, monkeypatch):
+    # a grid file gets its own partner set (docs/kitchens.md), but not from a registry that is
+    # passed in and knows nothing of it
+    monkeypatch.setenv("AHTBENCH_CACHE", str(tmp_path / "cache"))
     grid = tmp_path / "kitchen.layout"
     grid.write_text("XXPXX\nO1 2O\nX   X\nXDXSX\n")
-    with pytest.raises(UserError, match="has no partners"):
+    with pytest.raises(UserError, match="no held-out partner on kitchen_[0-9a-f]{8}"):
         _run(_config(tmp_path, layouts=(str(grid),)), partners)
 
 
