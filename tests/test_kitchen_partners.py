@@ -135,7 +135,8 @@ def _check_boards(grid_file, db, capsys):
     assert main([*board, str(db), "--layouts", str(grid_file)]) == 0
     assert f",layout:{kitchen}," in capsys.readouterr().out
     assert main(["leaderboard", "--db", str(db), "--layouts", str(grid_file)]) == 0
-    assert f"no human-proxy partner on {kitchen}" in capsys.readouterr().out
+    footer = " ".join(capsys.readouterr().out.split())  # the terminal wraps it
+    assert f"no human-proxy partner on {kitchen}: there are no human games" in footer
     assert main([*board, str(BUNDLED_DB), str(db)]) == 0
     out = capsys.readouterr().out
     assert ",layout:cramped_room," in out and kitchen not in out
