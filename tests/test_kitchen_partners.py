@@ -217,3 +217,21 @@ def test_train_reference_refuses_held_out_partners_of_a_kitchen(cache, grid_file
     args = ["train-reference", "--layouts", str(grid_file), "--held-out-partners", str(tmp_path)]
     assert main(args) == 2
     assert "ahtbench evaluate --layouts FILE" in capsys.readouterr().err
+
+
+def test_default_partner_budget_is_full_and_its_time_is_said_before_training(
+    cache, grid_file, monkeypatch
+):
+    from ahtbench.evaluate import EvalConfig
+
+    assert EvalConfig(path="a.py").partner_budget == "full"
+    kitchen = kitchens.resolve(str(grid_file)).name
+    said, trained = [], []
+    monkeypatch.setattr(
+        kitchen_partners,
+        "train_self_play_partners",
+        lambda *args, **kwargs: trained.append(said[:]),
+    )
+    kitchen_partners.prepare(kitchen, "full", train=True, say=said.append)
+    assert trained == [said]  # said before training began
+    assert "10,000,000 env steps, about 3 min on 2 cores" in said[0]

@@ -202,10 +202,10 @@ def _custom_kitchen(layouts: list[str] | None) -> str | None:
         UserError: a custom kitchen beside other layouts.
     """
     from ahtbench.leaderboard.results import kitchen_key
-    from ahtbench.overcooked.layouts import LAYOUTS
+    from ahtbench.overcooked.layouts import KITCHEN_NAME
 
     keys = [kitchen_key(name) for name in layouts or ()]
-    custom = [k for k in keys if k not in LAYOUTS]
+    custom = [k for k in keys if KITCHEN_NAME.match(k)]  # other names: resolve_layouts
     if custom and len(set(keys)) > 1:
         raise UserError(
             f"show a custom kitchen on its own (--layouts {custom[0]}): its partner set is its "

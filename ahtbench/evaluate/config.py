@@ -43,7 +43,9 @@ class EvalConfig:
     layouts: tuple[str, ...] | None = field(
         default=None,
         metadata={
-            "help": "layouts to evaluate on (default: all five, or a checkpoint's own layout)"
+            "help": "layouts to evaluate on (default: all five, or a checkpoint's own layout), "
+            "or one grid file of your own kitchen, with a held-out set built for it "
+            "(docs/kitchens.md)"
         },
     )
     partners: str = field(

@@ -42,6 +42,7 @@ def layout_order(name: str) -> tuple[int, str]:
     """Sort key of a layout: the classic five in their order, then custom kitchens by name."""
     return LAYOUTS_ORDER.get(name, len(LAYOUTS)), name
 
+
 Cell = tuple[str, str, int]  # (layout, partner id, seat)
 TaskKey = tuple[str, str]  # (layout, partner id)
 
