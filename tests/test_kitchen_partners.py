@@ -235,3 +235,14 @@ def test_default_partner_budget_is_full_and_its_time_is_said_before_training(
     kitchen_partners.prepare(kitchen, "full", train=True, say=said.append)
     assert trained == [said]  # said before training began
     assert "10,000,000 env steps, about 3 min on 2 cores" in said[0]
+
+
+def test_an_edited_kept_grid_is_refused(cache, grid_file):
+    from ahtbench.overcooked.layouts import LayoutError, get_layout, kitchen_grid_path
+
+    kitchen = kitchens.resolve(str(grid_file)).name
+    kept = kitchen_grid_path(kitchen)
+    swapped = kept.read_text().replace("1", "#").replace("2", "1").replace("#", "2")
+    kept.write_text(swapped)  # still a valid grid, but another kitchen
+    with pytest.raises(LayoutError, match="differs from its hash"):
+        get_layout(kitchen)

@@ -310,7 +310,13 @@ def registered_kitchen(name: str) -> Layout | None:
     path = kitchen_grid_path(name)
     if not path.is_file():
         return None
-    layout = parse_grid(path.read_text(), name)
+    return _kept_kitchen(str(path), name)
+
+
+@functools.lru_cache(maxsize=64)
+def _kept_kitchen(path: str, name: str) -> Layout:
+    """The kept grid, parsed once per process: its content is pinned by the hash in its name."""
+    layout = parse_grid(Path(path).read_text(), name)
     if not grid_sha256(layout.rows).startswith(name.rsplit("_", 1)[1]):
         raise LayoutError(
             f"the kept grid of kitchen {name!r} ({path}) differs from its hash; delete that "
