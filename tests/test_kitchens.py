@@ -108,9 +108,9 @@ def test_generated_kitchen_has_the_requested_size():
 
 
 # Generated 5x7 kitchens (seeds 0-199) where the chef with an idle partner delivers in no seat
-# that has a solo delivery. Seed 75: two floors, the right cook reaches every station, and the
-# chef there never delivers with the left cook standing still (a limit of the chef, whose code
-# the classic reference numbers pin, so it is not changed here).
+# that has a solo delivery. Seed 75: two floors; the chef on the right fills its pot, then takes
+# an onion for the second pot, which only the idle left cook reaches, and never serves the ready
+# soup (a limit of the chef, whose code the classic reference numbers pin: not changed here).
 KNOWN_CHEF_MISSES = {75}
 
 
