@@ -168,3 +168,12 @@ def test_docs_check_example_is_what_check_prints():
     grid = "\n".join(line[4:] for line in blocks[0].splitlines())
     printed = blocks[1].splitlines()[1].strip()
     assert check(parse_grid(grid, "my_kitchen")).summary() == printed
+
+
+def test_layouts_check_reads_an_overcooked_ai_layout_file(tmp_path, capsys):
+    rows = generate(2, 5, 7).rows
+    grid = "\n                ".join(rows)  # overcooked_ai indents every row but the first
+    path = tmp_path / "theirs.layout"
+    path.write_text(f'{{\n    "grid":  """{grid}""",\n    "start_bonus_orders": [],\n}}\n')
+    assert main(["layouts", "check", str(path)]) == 0
+    assert "theirs (5x7): playable" in capsys.readouterr().out
