@@ -14,7 +14,13 @@ from ahtbench.backends import LOCAL, BackendChoice
 from ahtbench.backends.files import FileBundle
 from ahtbench.errors import UserError
 from ahtbench.evaluate.claims import SharedReferences
-from ahtbench.evaluate.config import DEFAULT_EPISODES, DEFAULT_SEED, EvalConfig, default_workers
+from ahtbench.evaluate.config import (
+    DEFAULT_EPISODES,
+    DEFAULT_PARTNERS_MODULE,
+    DEFAULT_SEED,
+    EvalConfig,
+    default_workers,
+)
 from ahtbench.evaluate.layout_batch import TimeSplit
 from ahtbench.evaluate.pairs import Pair, game_seed
 from ahtbench.evaluate.partner_set import PartnerSet
@@ -119,7 +125,8 @@ def evaluate(
     if warning:
         progress.warn(warning)
     config = replace(config, isolation=isolation)
-    if partner_set is None and kitchens.is_custom(layouts[0]):
+    own_set = partner_set is None and config.registry == DEFAULT_PARTNERS_MODULE
+    if own_set and kitchens.is_custom(layouts[0]):  # a custom kitchen: the set built for it
         kitchen = layouts[0]
         partner_set = PartnerSet(
             kitchen_partners.prepare(
