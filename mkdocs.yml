@@ -20,7 +20,7 @@ nav:
   - Bring your agent: bring-your-agent.md
   - The game: game.md
   - Partners: partners.md
-  # - Kitchens: kitchens.md                 # from its helper's branch; uncomment once merged
+  - Kitchens: kitchens.md
   - Human data: human-data.md
   - Reference entries and results: reference-entries.md
   - The evaluator and the score: evaluator.md

@@ -30,6 +30,7 @@ COMMAND_MODULES = (
     "ahtbench.commands.serve",
     "ahtbench.commands.import_agent",
     "ahtbench.commands.export",
+    "ahtbench.commands.layouts",
 )
 
 

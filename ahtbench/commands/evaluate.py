@@ -52,7 +52,9 @@ def register(subparsers) -> None:
         elif f.name == "json":
             output.add_json_option(p, "the summary")
         elif hints[f.name] is bool:
-            p.add_argument(f"--{f.name}", action="store_true", help=help_text)
+            p.add_argument(
+                f"--{f.name.replace('_', '-')}", dest=f.name, action="store_true", help=help_text
+            )
         else:
             default = f.default
             choices = f.metadata.get("choices")
@@ -113,11 +115,14 @@ def run(args: argparse.Namespace) -> int:
             start=lambda total: bar.update(task, total=total, description="evaluating"),
             advance=advance,
             note=lambda text: bar.update(task, description=text),
+            say=lambda text: err.print(text, highlight=False, soft_wrap=True),
         )
         evaluation = evaluate(config, progress=progress)
     wall = time.perf_counter() - started
     for table in summary_tables(evaluation):
         out.print(table)
+    for note in evaluation.summary.get("notes", []):
+        out.print(note, highlight=False, soft_wrap=True)
     played = 2 * (len(evaluation.pairs) - evaluation.skipped)
     skipped = f" ({2 * evaluation.skipped} already stored)" if evaluation.skipped else ""
     unenforced = evaluation.unenforced and evaluation.config.isolation != "none"

@@ -9,6 +9,7 @@ from ahtbench.sandbox import Limits
 from ahtbench.sandbox.limits import ALLOW_PATH_HELP, DISK_LIMIT_HELP, PROC_LIMIT_HELP
 from ahtbench.stats import CI_METHODS, CI_PARTNERS
 from ahtbench.submission import AGENT_SEED_HELP
+from ahtbench.train.entries import BUDGETS
 
 # returns of one (partner, layout, seat) have a median standard deviation of 28 points with the
 # bundled behaviour-cloned MLP (9 with the scripted chef), so the 95% CI of a typical (median)
@@ -47,7 +48,8 @@ class EvalConfig:
         default=None,
         metadata={
             "help": "layouts to evaluate on (default: all five, or the layouts a checkpoint or "
-            "ONNX model plays)"
+            "ONNX model plays), or one grid file of your own kitchen, with a held-out set built "
+            "for it (docs/kitchens.md)"
         },
     )
     partners: str = field(
@@ -122,6 +124,21 @@ class EvalConfig:
     registry: str = field(
         default=DEFAULT_PARTNERS_MODULE,
         metadata={"metavar": "MODULE", "help": "Python module of the partner registry"},
+    )
+    partner_budget: str = field(
+        default="full",
+        metadata={
+            "choices": tuple(BUDGETS),
+            "help": "on a custom kitchen (a grid file): the training budget of its two held-out "
+            "self-play partners, trained once and cached (default: full, minutes on 2 cores; "
+            "smoke for tests and trials)",
+        },
+    )
+    no_train: bool = field(
+        default=False,
+        metadata={
+            "help": "on a custom kitchen: leave out its self-play partners instead of training them"
+        },
     )
     reference: bool = field(
         default=False,
