@@ -26,15 +26,8 @@ from ahtbench.errors import UserError
 from ahtbench.kitchens.check import counters_in_reach
 from ahtbench.kitchens.registry import kitchen_dir
 from ahtbench.overcooked.layouts import get_layout
-from ahtbench.partners import (
-    _FLOORS,
-    _SCRIPTED,
-    Category,
-    PartnerRegistry,
-    Split,
-    scripted_spec,
-    spec_from_dict,
-)
+from ahtbench.partners import Category, PartnerRegistry, Split, scripted_spec, spec_from_dict
+from ahtbench.partners.registry import FLOOR_FAMILIES, SCRIPTED_FAMILIES
 
 # Bump whenever the families or the self-play recipe of a kitchen's set change.
 KITCHEN_PARTNER_SET_VERSION = "1"
@@ -94,13 +87,13 @@ def scripted_specs(kitchen: str) -> list:
     kitchen, as specs on it."""
     layout = get_layout(kitchen)
     specs = []
-    for family, category, split, params, text in _SCRIPTED:
+    for family, category, split, params, text in SCRIPTED_FAMILIES:
         if split != Split.HELD_OUT:
             continue
         if family in _NEED_COUNTERS and counters_in_reach(layout) == 0:
             continue
         specs.append(scripted_spec(family, kitchen, category, split, description=text, **params))
-    for family, factory, text in _FLOORS:
+    for family, factory, text in FLOOR_FAMILIES:
         specs.append(
             scripted_spec(
                 family, kitchen, Category.FLOOR, Split.HELD_OUT, factory=factory, description=text

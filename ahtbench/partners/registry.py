@@ -477,7 +477,7 @@ _HELD, _TRAIN = Split.HELD_OUT, Split.TRAIN_VISIBLE
 # held-out one in their parameters; no myopic one is train-visible, since in the small kitchens
 # any horizon of 4 or more sees everything and would behave exactly like chef-myopic-4.
 # fmt: off
-_SCRIPTED = (
+SCRIPTED_FAMILIES = (
     ("chef", Category.BIASED, _HELD, {}, "the full scripted chef, unbiased"),
     ("chef-slowed-0.5", Category.SLOWED, _HELD, {"p_act": 0.5}, "chef acting half the time"),
     ("chef-slowed-0.25", Category.SLOWED, _HELD, {"p_act": 0.25},
@@ -505,15 +505,15 @@ _SCRIPTED = (
      "chef acting at random 10% of the time"),
 )
 # fmt: on
-_FLOORS = (
+FLOOR_FAMILIES = (
     ("idle", "ahtbench.agent:IdleAgent", "always stays"),
     ("random", "ahtbench.agent:RandomAgent", "uniformly random actions"),
 )
 
 for _layout in LAYOUTS:
-    for _family, _category, _split, _params, _text in _SCRIPTED:
+    for _family, _category, _split, _params, _text in SCRIPTED_FAMILIES:
         register(scripted_spec(_family, _layout, _category, _split, description=_text, **_params))
-    for _family, _factory, _text in _FLOORS:
+    for _family, _factory, _text in FLOOR_FAMILIES:
         register(
             scripted_spec(
                 _family, _layout, Category.FLOOR, _HELD, factory=_factory, description=_text
