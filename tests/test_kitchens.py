@@ -107,11 +107,6 @@ def test_generated_kitchen_has_the_requested_size():
     assert (layout.height, layout.width) == (9, 11)
 
 
-# Generated 5x7 kitchens (seeds 0-199) where the chef with an idle partner delivers in no seat
-# that has a solo delivery. Seed 75: two floors; the chef on the right fills its pot, then takes
-# an onion for the second pot, which only the idle left cook reaches, and never serves the ready
-# soup (a limit of the chef, whose code the classic reference numbers pin: not changed here).
-KNOWN_CHEF_MISSES = {75}
 
 
 def test_two_hundred_generated_kitchens_pass_check():
@@ -134,7 +129,7 @@ def test_chef_delivers_on_generated_kitchens_with_a_solo_delivery():
         if not any(_chef_delivers(layout, seat, 3 * steps) for steps, seat in seats):
             misses.add(seed)
     assert solo > 100  # most draws leave one floor; the test must see many solo kitchens
-    assert misses == KNOWN_CHEF_MISSES
+    assert misses == set()
 
 
 def test_generator_also_draws_kitchens_that_force_passing():

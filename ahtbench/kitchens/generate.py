@@ -7,7 +7,9 @@ distinct floor cells; floor that neither can walk to is made counter, and the st
 piles, dish piles, pots, serving spots) go on counters next to the remaining floor, so every
 station is one a cook can use; no start is the only cell from which a station can be used (an
 idle partner would wall it off). A draw that `check` refuses is drawn again from the same
-random stream, so every kitchen returned passes `check`.
+random stream, so every kitchen returned passes `check`; so is one where a cook could deliver
+alone but the scripted chef does not (`chef_cooks_alone`): the chef is the score's reference
+(R_ref), so a kitchen where it cannot cook has no scale.
 """
 
 from __future__ import annotations
@@ -18,8 +20,9 @@ from ahtbench.errors import UserError
 from ahtbench.kitchens.check import check
 from ahtbench.overcooked.layouts import TILE_TO_SYMBOL, Layout, LayoutError, Tile, parse_grid
 
-# Bump whenever a change of this module changes what a seed draws.
-GENERATOR_VERSION = 1
+# Bump whenever a change of this module changes what a seed draws (2: the chef must cook alone
+# where a solo delivery exists).
+GENERATOR_VERSION = 2
 MIN_SIDE, MAX_SIDE = 4, 24
 _MAX_DRAWS = 10_000
 _SPLIT_PROBABILITY = 1 / 3
@@ -66,11 +69,40 @@ def generate(seed: int, height: int, width: int, name: str | None = None) -> Lay
             layout = parse_grid("\n".join(rows), name)
         except LayoutError:
             continue
-        if check(layout, solo=False).playable:
+        report = check(layout)
+        if report.playable and (not report.solo or chef_cooks_alone(layout, report)):
             return layout
     raise UserError(
         f"no playable {height}x{width} kitchen drawn for seed {seed}; try a larger size"
     )
+
+
+def chef_cooks_alone(layout: Layout, report, games: int = 2, seed: int = 0) -> bool:
+    """Whether the scripted chef, with a partner that never moves, delivers in every one of
+    `games` games within three times the shortest solo delivery, from a seat whose `report`
+    has one (seats tried from the shortest)."""
+    from ahtbench.agent import IdleAgent
+    from ahtbench.overcooked import engine
+    from ahtbench.overcooked.observe import observe
+    from ahtbench.scripted import ScriptedChef
+
+    seats = sorted((steps, seat) for seat, steps in enumerate(report.solo_steps) if steps)
+    for steps, seat in seats:
+        agents = [ScriptedChef(layout), IdleAgent(layout)]
+        if seat == 1:
+            agents.reverse()
+        state = engine.reset(layout, games, seed)
+        for i, agent in enumerate(agents):
+            agent.reset(games, seed + i)
+        delivered = np.zeros(games)
+        for _ in range(3 * steps):
+            obs = observe(state)
+            joint = np.stack([agents[0].act(obs[0]), agents[1].act(obs[1])], axis=1)
+            state, reward, _, _ = engine.step(state, joint)
+            delivered += reward
+        if (delivered > 0).all():
+            return True
+    return False
 
 
 def _draw(rng: np.random.Generator, height: int, width: int) -> list[str] | None:
