@@ -107,8 +107,6 @@ def test_generated_kitchen_has_the_requested_size():
     assert (layout.height, layout.width) == (9, 11)
 
 
-
-
 def test_two_hundred_generated_kitchens_pass_check():
     for seed in range(200):
         report = check(generate(seed, 5, 7))
