@@ -152,7 +152,7 @@ def test_evaluate_no_train_leaves_the_self_play_partners_out(cache, grid_file, t
 
 
 def test_partners_list_shows_a_kitchens_set(cache, grid_file, capsys):
-    assert main(["partners", "list", "--layout", str(grid_file), "--json"]) == 0
+    assert main(["partners", "list", "--layout", str(grid_file), "--json", "-"]) == 0
     ids = [d["id"] for d in json.loads(capsys.readouterr().out)]
     assert any(i.startswith("chef-slowed-0.5/my_kitchen_") for i in ids)
     assert not any(i.startswith("human-proxy/") for i in ids)

@@ -1160,9 +1160,15 @@ def bundled_board() -> lb.Leaderboard:
 
 def test_bundled_leaderboard_shows_the_six_entries_on_all_five_layouts(bundled_board):
     board = bundled_board
+    from tests.test_bundled_entries import PENDING
+
     refs = [r for r in board.rows if r.submission.role == lb.REFERENCE]
     assert {r.submission.entry for r in refs} == set(ENTRIES)
-    assert all(r.rank is not None and set(r.layouts) == set(lb.LAYOUTS) for r in refs)
+    complete = [r for r in refs if not any(key == r.submission.entry for key, _ in PENDING)]
+    assert all(r.rank is not None and set(r.layouts) == set(lb.LAYOUTS) for r in complete)
+    for r in refs:  # an entry still being trained shows the layouts it has
+        pending = {lay for key, lay in PENDING if key == r.submission.entry}
+        assert set(r.layouts) == set(lb.LAYOUTS) - pending
 
 
 OTHER_LAYOUTS = "asymmetric_advantages,coordination_ring,forced_coordination,counter_circuit"
@@ -1236,3 +1242,16 @@ def test_an_entry_not_above_the_floor_rows_is_named(tmp_path):
     assert set(board.below_floor()) == {("SP", lay) for lay in LAYOUTS}
     assert "Not above every floor row" in fmt.below_floor_text(board)
     assert "SP" in fmt.below_floor_text(board) and "BR(8)" not in fmt.below_floor_text(board)
+
+
+def test_refresh_evaluates_an_entry_trained_on_some_layouts_there_only(tmp_path):
+    from ahtbench.leaderboard.refresh import refresh_plan
+
+    (tmp_path / "cramped_room").mkdir()
+    shutil.copy(REPO / "agents" / "reference" / "ppo-bc.py", tmp_path / "ppo-bc.py")
+    shutil.copy(REPO / "agents" / "reference" / "sp.py", tmp_path / "sp.py")
+    (tmp_path / "cramped_room" / "ppo-bc.pt").write_text("")  # only its presence counts here
+    runs = {r.label: r.layouts for r in refresh_plan(tmp_path).runs()}
+    assert runs["PPO_BC"] == ("cramped_room",)
+    assert runs["SP"] is None  # no checkpoint of it here at all: every layout, as its file says
+    assert refresh_plan(tmp_path).runs(["counter_circuit"])[0].label == "SP"

@@ -19,7 +19,16 @@ from ahtbench.commands import output
 REPO = Path(__file__).resolve().parents[1]
 BUNDLED_DB = REPO / "leaderboard" / "results.sqlite"
 # Subcommands that report no figures: they download, export, copy or serve.
-NO_FIGURES = {"data fetch", "data export-human", "store backup", "serve"}
+# commands that write files or serve, and report no figures
+NO_FIGURES = {
+    "data fetch",
+    "data export-human",
+    "store backup",
+    "serve",
+    "export onnx",
+    "import jaxmarl",
+    "layouts generate",
+}
 
 
 def _piped(*argv: str, tmp_path: Path) -> str:

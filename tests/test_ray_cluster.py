@@ -195,6 +195,7 @@ def _interrupted_population_run(
             resume_file=resume,
             save_every_s=0.0,
             on_update=stop,
+            snapshots=population.POPULATION_SNAPSHOTS,  # as train_self_play runs it
         )
     assert resume.is_file()
 

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from rich.console import Console
 
+from ahtbench.commands import output
 from ahtbench.errors import UserError
 from ahtbench.kitchens import GENERATOR_VERSION, check, generate, parse_size
 from ahtbench.overcooked.layouts import get_layout
@@ -45,7 +45,7 @@ def register(subparsers) -> None:
         "to pass items. Exit 0 when playable, 2 with one line naming the problem otherwise.",
     )
     ck.add_argument("layout", metavar="FILE", help="grid file, or a classic layout's name")
-    ck.add_argument("--json", action="store_true", help="print the report as JSON")
+    output.add_json_option(ck, "the report")
     ck.set_defaults(run=run_check)
 
 
@@ -70,24 +70,21 @@ def run_generate(args: argparse.Namespace) -> int:
 def run_check(args: argparse.Namespace) -> int:
     report = check(get_layout(args.layout))
     if args.json:
-        print(
-            json.dumps(
-                {
-                    "layout": report.layout.name,
-                    "size": [report.layout.height, report.layout.width],
-                    "playable": report.playable,
-                    "problem": report.problem,
-                    "shared_floor": report.shared_floor,
-                    "handover_counters": report.handover_counters,
-                    "solo_delivery_steps": list(report.solo_steps),
-                    "shortest_solo_delivery": report.shortest_solo,
-                    "must_pass": report.playable and not report.solo,
-                },
-                indent=2,
-            )
+        output.write_json(
+            args.json,
+            {
+                "layout": report.layout.name,
+                "size": [report.layout.height, report.layout.width],
+                "playable": report.playable,
+                "problem": report.problem,
+                "shared_floor": report.shared_floor,
+                "handover_counters": report.handover_counters,
+                "solo_delivery_steps": list(report.solo_steps),
+                "shortest_solo_delivery": report.shortest_solo,
+                "must_pass": report.playable and not report.solo,
+            },
         )
-        return 0 if report.playable else 2
     if not report.playable:
         raise UserError(f"kitchen {report.layout.name!r} is unplayable: {report.problem}")
-    Console().print(report.summary(), highlight=False, soft_wrap=True)
+    output.report_console(args.json).print(report.summary(), highlight=False, soft_wrap=True)
     return 0

@@ -273,12 +273,13 @@ def _refresh_train_fit(plan: lb.RefreshPlan, db: Path, args: argparse.Namespace,
 
     layouts = [ALIASES.get(x, x) for x in args.layouts] if args.layouts else list(LAYOUTS)
     fits = train_fit.plan_train_fit(args.entries, layouts)
+    skipped: dict[str, dict[str, int]] = {}  # entry label -> reason -> checkpoints
     for fit in (f for f in fits if f.unavailable):
-        err.print(
-            f"train fit of {train_fit.train_fit_name(fit.entry, fit.training_seed)} on "
-            f"{fit.layout} skipped: {fit.unavailable}",
-            highlight=False,
-        )
+        reasons = skipped.setdefault(fit.entry.label, {})
+        reasons[fit.unavailable] = reasons.get(fit.unavailable, 0) + 1
+    for label, reasons in skipped.items():
+        why = "; ".join(f"{n} because {reason}" for reason, n in reasons.items())
+        err.print(f"train fit of {label} skipped for {sum(reasons.values())} checkpoints: {why}")
     kwargs = {"episodes": args.episodes} if args.episodes else {}
     written = train_fit.evaluate_train_fit(
         fits, db, args.entries, progress=lambda text: err.print(text, highlight=False), **kwargs

@@ -43,6 +43,8 @@ class RefreshPlan:
     missing: tuple[tuple[str, Path], ...] = field(default=())
     floors: tuple[tuple[str, Path], ...] = field(default=())
     seeds: tuple[RefreshRun, ...] = field(default=())
+    trained_on: tuple[tuple[str, tuple[str, ...]], ...] = field(default=())
+    """(label, layouts) of the found entries whose seed 0 is trained on some layouts only"""
 
     @property
     def agents(self) -> tuple[tuple[str, Path], ...]:
@@ -52,11 +54,16 @@ class RefreshPlan:
     def runs(self, layouts: Sequence[str] | None = None) -> tuple[RefreshRun, ...]:
         """Every evaluation, in order: the entries and floors on `layouts` (None: all), then
         each other training seed on its layouts among `layouts`."""
-        runs = [
-            RefreshRun(label, path, tuple(layouts) if layouts else None)
-            for label, path in self.agents
-        ]
         wanted = {ALIASES.get(name, name) for name in layouts or ()}
+        some = dict(self.trained_on)
+        runs = []
+        for label, path in self.agents:
+            if label not in some:
+                runs.append(RefreshRun(label, path, tuple(layouts) if layouts else None))
+                continue
+            on = tuple(lay for lay in some[label] if not wanted or lay in wanted)
+            if on:
+                runs.append(RefreshRun(label, path, on))
         for seed in self.seeds:
             on = tuple(lay for lay in seed.layouts or () if not wanted or lay in wanted)
             if on:
@@ -65,22 +72,27 @@ class RefreshPlan:
 
 
 def refresh_plan(entries_dir: Path = ENTRIES_DIR) -> RefreshPlan:
-    """The entries' agent files ``<entries_dir>/<key>.py``, found and missing; the random
-    example agent as a floor row; and, for each found entry, its training seeds k >= 1 (the same
-    file with --agent-seed k) on the layouts with a ``<layout>/<key>-seed<k>.pt``."""
-    found, missing, seeds = [], [], []
+    """The entries' agent files ``<entries_dir>/<key>.py``, found and missing (a found entry is
+    evaluated on the layouts with its ``<layout>/<key>.pt``); the random example agent as a floor
+    row; and, for each found entry, its training seeds k >= 1 (the same file with --agent-seed k)
+    on the layouts with a ``<layout>/<key>-seed<k>.pt``."""
+    found, missing, seeds, trained_on = [], [], [], []
     for entry in ENTRIES.values():
         path = entries_dir / entry.agent_file(0)
         (found if path.is_file() else missing).append((entry.label, path))
         if not path.is_file():
             continue
+        ranked = entry.checkpoint_name(0)
+        on = tuple(lay for lay in LAYOUTS if (entries_dir / lay / ranked).is_file())
+        if on and on != tuple(LAYOUTS):  # trained on some layouts so far: evaluated there
+            trained_on.append((entry.label, on))
         for k in TRAINING_SEEDS[1:]:
             checkpoint = entry.checkpoint_name(k)
             layouts = tuple(lay for lay in LAYOUTS if (entries_dir / lay / checkpoint).is_file())
             if layouts:
                 seeds.append(RefreshRun(entry.seed_label(k), path, layouts, SEED_PARTNERS, k))
     floors = ((RANDOM_FLOOR_NAME, RANDOM_AGENT),) if RANDOM_AGENT.is_file() else ()
-    return RefreshPlan(tuple(found), tuple(missing), floors, tuple(seeds))
+    return RefreshPlan(tuple(found), tuple(missing), floors, tuple(seeds), tuple(trained_on))
 
 
 def refresh(
