@@ -24,7 +24,7 @@ PENDING = frozenset(
     (key, layout)
     for key in ("ppo-bc", "fcp")
     for layout in LAYOUTS
-    if layout not in ("cramped_room",)
+    if layout not in ("cramped_room", "asymmetric_advantages", "counter_circuit")
 )
 CASES = [(layout, key) for layout in LAYOUTS for key in ENTRIES if (key, layout) not in PENDING]
 
