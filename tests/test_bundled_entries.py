@@ -24,7 +24,8 @@ PENDING = frozenset(
     (key, layout)
     for key in ("ppo-bc", "fcp")
     for layout in LAYOUTS
-    if layout not in ("cramped_room", "asymmetric_advantages", "counter_circuit")
+    if layout
+    not in ("cramped_room", "asymmetric_advantages", "counter_circuit", "forced_coordination")
 )
 CASES = [(layout, key) for layout in LAYOUTS for key in ENTRIES if (key, layout) not in PENDING]
 
