@@ -17,22 +17,7 @@ from tests import doc_pages
 
 REFERENCE = partners.REPO_ROOT / "agents" / "reference"
 MAX_CHECKPOINT_BYTES = 2_000_000
-# (entry, layout) pairs whose full-budget training has not been bundled yet: PPO_BC and FCP(8)
-# are trained layout by layout (docs/reference-entries.md says which are in). Each listed pair
-# must really be absent (test below), so a layout that is bundled must leave this list.
-PENDING = frozenset(
-    (key, layout)
-    for key in ("ppo-bc", "fcp")
-    for layout in LAYOUTS
-    if layout
-    not in ("cramped_room", "asymmetric_advantages", "counter_circuit", "forced_coordination")
-)
-CASES = [(layout, key) for layout in LAYOUTS for key in ENTRIES if (key, layout) not in PENDING]
-
-
-def test_pending_entries_are_not_bundled_yet():
-    present = [(k, lay) for k, lay in sorted(PENDING) if (REFERENCE / lay / f"{k}.pt").exists()]
-    assert not present, f"bundled now: remove {present} from PENDING"
+CASES = [(layout, key) for layout in LAYOUTS for key in ENTRIES]
 
 
 @pytest.mark.parametrize(("layout", "key"), CASES)
@@ -95,7 +80,7 @@ def test_bundled_files_leave_no_resume_state_behind():
 def test_a_layouts_entries_and_population_share_one_budget(layout):
     import json
 
-    keys = [key for key in ENTRIES if (key, layout) not in PENDING]
+    keys = list(ENTRIES)
     budgets = {nets.read_manifest(REFERENCE / layout / f"{key}.pt").extra["budget"] for key in keys}
     budgets |= {m["extra"]["budget"] for m in _population_manifests(layout)}
     assert len(budgets) == 1, f"{layout} mixes budgets {sorted(budgets)}"

@@ -1158,17 +1158,10 @@ def bundled_board() -> lb.Leaderboard:
     return lb.leaderboard(lb.load_results([BUNDLED / "results.sqlite"]))
 
 
-def test_bundled_leaderboard_shows_the_six_entries_on_all_five_layouts(bundled_board):
-    board = bundled_board
-    from tests.test_bundled_entries import PENDING
-
-    refs = [r for r in board.rows if r.submission.role == lb.REFERENCE]
+def test_bundled_leaderboard_shows_every_entry_ranked_on_all_five_layouts(bundled_board):
+    refs = [r for r in bundled_board.rows if r.submission.role == lb.REFERENCE]
     assert {r.submission.entry for r in refs} == set(ENTRIES)
-    complete = [r for r in refs if not any(key == r.submission.entry for key, _ in PENDING)]
-    assert all(r.rank is not None and set(r.layouts) == set(lb.LAYOUTS) for r in complete)
-    for r in refs:  # an entry still being trained shows the layouts it has
-        pending = {lay for key, lay in PENDING if key == r.submission.entry}
-        assert set(r.layouts) == set(lb.LAYOUTS) - pending
+    assert all(r.rank is not None and set(r.layouts) == set(lb.LAYOUTS) for r in refs)
 
 
 OTHER_LAYOUTS = "asymmetric_advantages,coordination_ring,forced_coordination,counter_circuit"
