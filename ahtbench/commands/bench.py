@@ -75,7 +75,12 @@ def register(subparsers) -> None:
         "(counter_circuit's full recipe)",
     )
     output.add_json_option(tr, "the figures")
-    tr.set_defaults(run=run_train)
+    add_against_options(
+        tr,
+        "the training rate (env steps/s), the training seconds and the last mean return, each "
+        "side run with the options given here",
+    )
+    tr.set_defaults(run=run_train, parser=tr)
 
     ev = kinds.add_parser(
         "evaluate",
@@ -109,7 +114,33 @@ def register(subparsers) -> None:
         help="results file to copy the reference runs from, in place of the bundled "
         "leaderboard/results.sqlite (e.g. one that `ahtbench evaluate ... --db PATH` wrote)",
     )
-    ev.set_defaults(run=run_evaluate)
+    add_against_options(
+        ev,
+        "the wall seconds and env steps/s of both evaluations (first, references stored), each "
+        "side run with the options given here (1b627a4's bench evaluate knows --episodes, "
+        "--workers, --isolation and --bundled)",
+    )
+    ev.set_defaults(run=run_evaluate, parser=ev)
+
+
+def add_against_options(parser: argparse.ArgumentParser, compared: str) -> None:
+    parser.add_argument(
+        "--against",
+        metavar="REV",
+        help="also time git revision REV's code (a sha, tag or branch of this checkout) in the "
+        "same run, interleaved with ours, and report both and their ratio: REV is extracted "
+        "once into the cache and runs the same command in a subprocess of this Python with "
+        "PYTHONPATH on its tree; our side runs the same way. Compares "
+        + compared
+        + ", which REV must know too; --json writes both sides' figures",
+    )
+    parser.add_argument(
+        "--rounds",
+        type=int,
+        default=2,
+        help="with --against: runs of each side, in alternating order (ours first, then REV "
+        "first, ...), compared by their medians (default: 2)",
+    )
 
 
 def run_env(args: argparse.Namespace) -> int:
@@ -215,6 +246,8 @@ def run_train(args: argparse.Namespace) -> int:
     if shape["minibatches"] > 2 * shape["games"] * shape["rollout_steps"]:
         raise UserError("--minibatches is larger than the samples of one rollout")
     changes = recipe_changes(args.set)
+    if args.against:
+        return run_against(args, "train")
     torch.set_num_threads(args.threads)
     config = PPOConfig(
         # a classic layout by its canonical name; a grid file by its path, which the trainer reads
@@ -265,6 +298,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
         raise UserError("--episodes and --workers must be positive")
     if args.bundled is not None and not args.bundled.is_file():
         raise UserError(f"--bundled {args.bundled}: no such results file")
+    if args.against:
+        return run_against(args, "evaluate")
     console = output.report_console(args.json)
     with tempfile.TemporaryDirectory(prefix="ahtbench-bench-") as tmp:
         with console.status("evaluating the bundled MLP policy on all five layouts, twice"):
@@ -300,3 +335,41 @@ def run_evaluate(args: argparse.Namespace) -> int:
     if args.json:
         output.write_json(args.json, figures)
     return 0
+
+
+def run_against(args: argparse.Namespace, kind: str) -> int:
+    """`bench KIND --against REV`: both sides' figures, their medians and ratios."""
+    from ahtbench.bench import against
+    from ahtbench.errors import UserError
+
+    if args.rounds < 1:
+        raise UserError("--rounds must be positive")
+    options = against.given_options(args.parser, args)
+    console = output.report_console(args.json)
+    with console.status(f"bench {kind} against {args.against}") as status:
+        result = against.compare(
+            kind, options, args.against, args.rounds, progress=lambda m: status.update(m)
+        )
+    result["machine"] = (
+        f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    )
+    theirs = f"{args.against} ({result['sha'][:10]})"
+    shown = " ".join(options) or "default options"
+    table = Table(
+        title=f"bench {kind} {shown}: ours vs {theirs}, {args.rounds} round(s) interleaved, medians"
+    )
+    for col in ("figure", "ours", args.against, "ours / " + args.against, "per round"):
+        table.add_column(col, justify="right")
+    for row in result["summary"].values():
+        per_round = ", ".join(f"{r:.2f}" if r is not None else "-" for r in row["ratio_per_round"])
+        ratio = f"{row['ratio']:.2f}x" if row["ratio"] is not None else "-"
+        table.add_row(row["label"], _figure(row["ours"]), _figure(row["theirs"]), ratio, per_round)
+    console.print(table)
+    console.print(f"order: {', '.join(result['order'])}; {result['machine']}", highlight=False)
+    if args.json:
+        output.write_json(args.json, result)
+    return 0
+
+
+def _figure(value: float) -> str:
+    return f"{value:,.0f}" if abs(value) >= 1000 else f"{value:.3g}"
