@@ -35,38 +35,13 @@ static inline v8 load8(const float *p) {
 
 static inline void store8(float *p, v8 v) { memcpy(p, &v, sizeof v); }
 
-/* tanh: Eigen's rational approximation (within a few float ulps; exactly +-1 beyond |x| = 7.9),
- * written on vectors because the compiler does not vectorise the clamp by itself. */
-typedef int v8i __attribute__((vector_size(32)));
-
-static inline v8 tanh8(v8 v) {
-    const float lim = 7.90531110763549805f;
-    v8 hi = (v8){0} + lim, lo = (v8){0} - lim;
-    v8i over = v > hi, under = v < lo;
-    v = (v8)((over & (v8i)hi) | (~over & (v8i)v));
-    v = (v8)((under & (v8i)lo) | (~under & (v8i)v));
-    v8 v2 = v * v;
-    v8 p = v2 * -2.76076847742355e-16f + 2.00018790482477e-13f;
-    p = p * v2 + -8.60467152213735e-11f;
-    p = p * v2 + 5.12229709037114e-08f;
-    p = p * v2 + 1.48572235717979e-05f;
-    p = p * v2 + 6.37261928875436e-04f;
-    p = p * v2 + 4.89352455891786e-03f;
-    v8 q = v2 * 1.19825839466702e-06f + 1.18534705686654e-04f;
-    q = q * v2 + 2.26843463243900e-03f;
-    q = q * v2 + 4.89352518554385e-03f;
-    return v * p / q;
-}
-
-static inline float tanh1(float x) { return tanh8((v8){0} + x)[0]; }
-
 /* One register tile of C: R rows by W = 8 * V columns (V = 1 or 2), see gemm. With R and V
  * constants after inlining, the accumulators live in registers: 6 x 16 or 12 x 8 leave room for
  * one row of B and one broadcast in AVX2's 16 registers, and keep both FMA units busy. */
 static inline __attribute__((always_inline)) void tile(const int R, const int V, int K,
                                                       const float *a, long ai, long ak,
                                                       const float *b, long ldb, float *c, long ldc,
-                                                      const float *bias, int accumulate, int act) {
+                                                      const float *bias, int accumulate) {
     v8 s[12][2];
     for (int r = 0; r < R; r++)
         for (int v = 0; v < V; v++)
@@ -79,21 +54,18 @@ static inline __attribute__((always_inline)) void tile(const int R, const int V,
             for (int v = 0; v < V; v++) s[r][v] += x * bv[v];
         }
     }
-    if (act)
-        for (int r = 0; r < R; r++)
-            for (int v = 0; v < V; v++) s[r][v] = tanh8(s[r][v]);
     for (int r = 0; r < R; r++)
         for (int v = 0; v < V; v++) store8(c + r * ldc + 8 * v, s[r][v]);
 }
 
 #define TILE_CASE(R, V) \
-    case R: tile(R, V, K, a, ai, ak, b, ldb, c, ldc, bias_j, accumulate, act); break;
+    case R: tile(R, V, K, a, ai, ak, b, ldb, c, ldc, bias_j, accumulate); break;
 
 /* C[i, j] = (accumulate ? C[i, j] : bias[j] or 0) + sum_k A(i, k) B[k, j], where
  * A(i, k) = A[i * ai + k * ak] (so A or its transpose), B is K x N with row stride ldb and C is
- * M x N with row stride ldc; then tanh of it where `act` (while it is still in registers). */
+ * M x N with row stride ldc. */
 static void gemm(int M, int N, int K, const float *A, long ai, long ak, const float *B, long ldb,
-                 float *C, long ldc, const float *bias, int accumulate, int act) {
+                 float *C, long ldc, const float *bias, int accumulate) {
     int j = 0;
     for (; j + 16 <= N; j += 16)
         for (int i = 0; i < M; i += 6) {
@@ -118,8 +90,31 @@ static void gemm(int M, int N, int K, const float *A, long ai, long ak, const fl
         for (int i = 0; i < M; i++) {
             float s = accumulate ? C[(long)i * ldc + j] : bias ? bias[j] : 0.0f;
             for (int k = 0; k < K; k++) s += A[(long)i * ai + (long)k * ak] * B[(long)k * ldb + j];
-            C[(long)i * ldc + j] = act ? tanh1(s) : s;
+            C[(long)i * ldc + j] = s;
         }
+}
+
+/* tanh: Eigen's rational approximation (within a few float ulps; exactly +-1 beyond |x| = 7.9),
+ * written on vectors because the compiler does not vectorise the clamp by itself. */
+typedef int v8i __attribute__((vector_size(32)));
+
+static inline v8 tanh8(v8 v) {
+    const float lim = 7.90531110763549805f;
+    v8 hi = (v8){0} + lim, lo = (v8){0} - lim;
+    v8i over = v > hi, under = v < lo;
+    v = (v8)((over & (v8i)hi) | (~over & (v8i)v));
+    v = (v8)((under & (v8i)lo) | (~under & (v8i)v));
+    v8 v2 = v * v;
+    v8 p = v2 * -2.76076847742355e-16f + 2.00018790482477e-13f;
+    p = p * v2 + -8.60467152213735e-11f;
+    p = p * v2 + 5.12229709037114e-08f;
+    p = p * v2 + 1.48572235717979e-05f;
+    p = p * v2 + 6.37261928875436e-04f;
+    p = p * v2 + 4.89352455891786e-03f;
+    v8 q = v2 * 1.19825839466702e-06f + 1.18534705686654e-04f;
+    q = q * v2 + 2.26843463243900e-03f;
+    q = q * v2 + 4.89352518554385e-03f;
+    return v * p / q;
 }
 
 static void tanh_inplace(float *x, long n) {
@@ -158,13 +153,10 @@ static float *get_scratch(size_t n) {
     return scratch;
 }
 
-/* A small pool of threads: run_parallel(fn, arg, n) runs fn(arg, 0..n-1) and returns when all
- * are done. The caller and the workers claim parts one at a time, so a worker that the system has
- * not scheduled (on a loaded machine) delays nothing: the caller takes its parts too. What a part
- * computes never depends on which thread claimed it, so results stay the same bits. Between jobs
- * a worker polls for WAIT_NS, yielding its core to any other thread that wants it (waking a
- * sleeping thread costs tens of microseconds, a rollout step's forward pass about a hundred), and
- * then sleeps. */
+/* A small pool of threads: run_parallel(fn, arg, n) runs fn(arg, 0..n-1), part 0 on the caller
+ * and the others on workers, and returns when all are done. Between jobs a worker polls for
+ * WAIT_NS, yielding its core to any other thread that wants it (waking a sleeping thread costs
+ * tens of microseconds, a rollout step's forward pass about a hundred), and then sleeps. */
 #define MAX_THREADS 64
 #define WAIT_NS 2000000L
 
@@ -173,10 +165,8 @@ static struct {
     pthread_cond_t wake;
     pthread_t thread[MAX_THREADS];
     int n_workers;
-    /* The job's generation (high 32 bits) and its next unclaimed part (low 32): one word, so
-     * that a claim made for an old job can never take a part of a newer one. */
-    atomic_uint_fast64_t claim;
-    atomic_int done, ready;
+    atomic_uint generation;
+    atomic_int pending, ready;
     void (*fn)(void *, int);
     void *arg;
     int n_parts;
@@ -192,45 +182,28 @@ static inline void cpu_relax(void) {
 #endif
 }
 
-/* Claim and run parts of job `generation` until none is left. */
-static void run_parts(uint32_t generation) {
-    for (;;) {
-        uint_fast64_t c = atomic_load(&pool.claim);
-        if ((uint32_t)(c >> 32) != generation) return;
-        int part = (int)(uint32_t)c;
-        /* read before the claim: once every part is claimed the caller may start a new job */
-        int n_parts = pool.n_parts;
-        void (*fn)(void *, int) = pool.fn;
-        void *arg = pool.arg;
-        if (part >= n_parts) return;
-        if (!atomic_compare_exchange_weak(&pool.claim, &c, c + 1)) continue;
-        fn(arg, part);
-        atomic_fetch_add(&pool.done, 1);
-    }
-}
-
-static void *worker(void *unused) {
-    (void)unused;
-    uint32_t seen = (uint32_t)(atomic_load(&pool.claim) >> 32);
+static void *worker(void *id_ptr) {
+    int id = (int)(intptr_t)id_ptr;
+    unsigned seen = atomic_load(&pool.generation);
     atomic_fetch_add(&pool.ready, 1); /* set_threads waits for this: no job starts before */
     for (;;) {
-        uint32_t now;
+        unsigned now;
         struct timespec since, t;
         clock_gettime(CLOCK_MONOTONIC, &since);
-        for (int spin = 1; (now = (uint32_t)(atomic_load(&pool.claim) >> 32)) == seen; spin++) {
+        for (int spin = 1; (now = atomic_load(&pool.generation)) == seen; spin++) {
             cpu_relax();
             if (spin % 64) continue;
             sched_yield();
             clock_gettime(CLOCK_MONOTONIC, &t);
             if ((t.tv_sec - since.tv_sec) * 1000000000L + (t.tv_nsec - since.tv_nsec) > WAIT_NS) {
                 pthread_mutex_lock(&pool.lock);
-                while ((uint32_t)(atomic_load(&pool.claim) >> 32) == seen)
-                    pthread_cond_wait(&pool.wake, &pool.lock);
+                while (atomic_load(&pool.generation) == seen) pthread_cond_wait(&pool.wake, &pool.lock);
                 pthread_mutex_unlock(&pool.lock);
             }
         }
         seen = now;
-        run_parts(now);
+        if (id < pool.n_parts) pool.fn(pool.arg, id);
+        atomic_fetch_sub(&pool.pending, 1);
     }
     return NULL;
 }
@@ -254,7 +227,9 @@ int set_threads(int n) {
     pthread_mutex_lock(&pool.run);
     n = n < 1 ? 1 : n > MAX_THREADS ? MAX_THREADS : n;
     while (pool.n_workers < n - 1) {
-        if (pthread_create(&pool.thread[pool.n_workers], NULL, worker, NULL)) break;
+        if (pthread_create(&pool.thread[pool.n_workers], NULL, worker,
+                           (void *)(intptr_t)(pool.n_workers + 1)))
+            break;
         pthread_detach(pool.thread[pool.n_workers]);
         pool.n_workers++;
     }
@@ -265,20 +240,21 @@ int set_threads(int n) {
 }
 
 static void run_parallel(void (*fn)(void *, int), void *arg, int n_parts) {
-    if (n_parts <= 1 || pool.n_workers == 0) {
-        for (int part = 0; part < n_parts; part++) fn(arg, part);
+    if (n_parts <= 1) {
+        fn(arg, 0);
         return;
     }
     pthread_mutex_lock(&pool.run); /* one job at a time */
+    int workers = pool.n_workers;
     pool.fn = fn, pool.arg = arg, pool.n_parts = n_parts;
-    atomic_store(&pool.done, 0);
-    uint32_t generation = (uint32_t)(atomic_load(&pool.claim) >> 32) + 1;
+    atomic_store(&pool.pending, workers);
     pthread_mutex_lock(&pool.lock);
-    atomic_store(&pool.claim, (uint_fast64_t)generation << 32);
+    atomic_fetch_add(&pool.generation, 1);
     pthread_cond_broadcast(&pool.wake);
     pthread_mutex_unlock(&pool.lock);
-    run_parts(generation);
-    for (int spin = 1; atomic_load(&pool.done) < n_parts; spin++) /* parts still running */
+    fn(arg, 0);
+    for (int part = workers + 1; part < n_parts; part++) fn(arg, part); /* more parts than workers */
+    for (int spin = 1; atomic_load(&pool.pending) > 0; spin++)
         if (spin % 64) cpu_relax();
         else sched_yield(); /* the worker may be waiting for this core */
     pthread_mutex_unlock(&pool.run);
@@ -350,87 +326,20 @@ static void first_layer_terms(const Net *net, int k, float *base, float *urgency
         }                                                                               \
     }
 
-/* The changed cells' entries of a block of n samples with codes (n, HW), found once for the
- * forward and the backward pass: sample s's are rows[start[s]..start[s + 1]) (rows of the first
- * layer, see FOR_CHANGED, in its order) with their differences diffs, and urgent[s] says whether
- * its urgency layer is on. The arrays live in the calling thread's memory until its next call. */
-typedef struct {
-    int32_t *start, *rows;
-    float *diffs;
-    uint8_t *urgent;
-} Entries;
-
-static __thread void *entries_mem;
-static __thread size_t entries_size;
-
-static int changed_entries(const Net *net, const int64_t *codes, int n, Entries *out) {
-    /* at most, per cell, its code's entries that are the most of any code */
-    long most = 0;
-    for (long q = 0; q < (long)net->HW * net->n_plain; q += net->n_plain) {
-        int cell_most = 0;
-        for (int code = 0; code < net->n_plain; code++) {
-            int e = net->diff_start[q + code + 1] - net->diff_start[q + code];
-            cell_most = e > cell_most ? e : cell_most;
-        }
-        most += cell_most;
-    }
-    size_t need = (size_t)n * (most * 8 + 5) + 4;
-    if (need > entries_size) {
-        free(entries_mem);
-        entries_mem = malloc(need);
-        entries_size = entries_mem ? need : 0;
-        if (!entries_mem) return -1;
-    }
-    out->start = entries_mem;
-    out->rows = out->start + n + 1;
-    out->diffs = (float *)(out->rows + (size_t)n * most);
-    out->urgent = (uint8_t *)(out->diffs + (size_t)n * most);
-    int m = 0;
-    for (int s = 0; s < n; s++) {
-        const int64_t *c = codes + (long)s * net->HW;
-        int urgent = c[0] >= net->n_plain; /* on in every cell or in none */
-        out->start[s] = m;
-        out->urgent[s] = (uint8_t)urgent;
-        FOR_CHANGED(net, c, urgent, out->rows[m] = (int32_t)row; out->diffs[m++] = diff;)
-    }
-    out->start[n] = m;
-    return 0;
-}
-
-#define COLS 64 /* columns of the first layer kept in registers at a time (8 vectors) */
-
-/* The first layer for n samples of member k: x (n, 2h0), tanh of the pre-activation. Each group
- * of COLS columns of a sample is summed in registers over its changed cells' weight rows, the
- * same sums in the same order as one pass over the rows would make. */
-static void first_layer(const Net *net, int k, const Entries *entries, int n, const float *base,
+/* The first layer for n samples of member k: x (n, 2h0), tanh of the pre-activation. */
+static void first_layer(const Net *net, int k, const int64_t *codes, int n, const float *base,
                         const float *urgency, float *x) {
     int h2 = 2 * net->widths[0], nc = net->n_channels;
     const float *w = net->w_in + (long)k * net->HW * nc * h2;
     for (int s = 0; s < n; s++) {
+        const int64_t *c = codes + (long)s * net->HW;
         float *x_s = x + (long)s * h2;
-        int urgent = entries->urgent[s], m = entries->start[s + 1] - entries->start[s], j = 0;
-        const int32_t *rows = entries->rows + entries->start[s];
-        const float *diffs = entries->diffs + entries->start[s];
-        for (; j + COLS <= h2; j += COLS) {
-            v8 acc[COLS / 8];
-            for (int v = 0; v < COLS / 8; v++) {
-                acc[v] = load8(base + j + 8 * v);
-                if (urgent) acc[v] += load8(urgency + j + 8 * v);
-            }
-            for (int e = 0; e < m; e++) {
-                const float *wr = w + (long)rows[e] * h2 + j;
-                for (int v = 0; v < COLS / 8; v++) acc[v] += diffs[e] * load8(wr + 8 * v);
-            }
-            for (int v = 0; v < COLS / 8; v++) store8(x_s + j + 8 * v, tanh8(acc[v]));
-        }
-        if (j < h2) { /* the last columns, through memory */
-            int rest = h2 - j;
-            memcpy(x_s + j, base + j, rest * sizeof(float));
-            if (urgent) add_row(x_s + j, urgency + j, rest);
-            for (int e = 0; e < m; e++) axpy(x_s + j, diffs[e], w + (long)rows[e] * h2 + j, rest);
-            tanh_inplace(x_s + j, rest);
-        }
+        int urgent = c[0] >= net->n_plain; /* on in every cell or in none */
+        memcpy(x_s, base, h2 * sizeof(float));
+        if (urgent) add_row(x_s, urgency, h2);
+        FOR_CHANGED(net, c, urgent, axpy(x_s, diff, w + row * h2, h2);)
     }
+    tanh_inplace(x, (long)n * h2);
 }
 
 /* The deeper layers of one side (0 actor, 1 critic) of member k for n samples: acts[i] (n,
@@ -444,9 +353,10 @@ static void tower_forward(const Net *net, int side, int k, int n, float *const *
         int wi = net->widths[i], wo = net->widths[i + 1];
         long m = (long)side * K + k;
         gemm(n, wo, wi, acts[i], ld[i], 1, net->w_hidden[i] + m * wi * wo, wo, acts[i + 1], ld[i + 1],
-             net->b_hidden[i] + m * wo, 0, 1);
+             net->b_hidden[i] + m * wo, 0);
+        tanh_inplace(acts[i + 1], (long)n * wo); /* deeper layers are contiguous (ld = width) */
     }
-    gemm(n, HEAD, net->widths[L - 1], acts[L - 1], ld[L - 1], 1, head_w, HEAD, out, HEAD, head_b, 0, 0);
+    gemm(n, HEAD, net->widths[L - 1], acts[L - 1], ld[L - 1], 1, head_w, HEAD, out, HEAD, head_b, 0);
 }
 
 /* Member k's output layers padded to HEAD columns: w (2, hL, HEAD), b (2, HEAD). */
@@ -510,9 +420,7 @@ static int forward_range(const Net *net, int N, int begin, int end, const int64_
         for (int s0 = begin; s0 < end; s0 += BLOCK) {
             int n = end - s0 < BLOCK ? end - s0 : BLOCK;
             long at = (long)k * N + s0;
-            Entries entries;
-            if (changed_entries(net, codes + at * net->HW, n, &entries)) return -1;
-            first_layer(net, k, &entries, n, base, urgency, blk.acts[0][0]);
+            first_layer(net, k, codes + at * net->HW, n, base, urgency, blk.acts[0][0]);
             for (int side = 0; side < 2; side++)
                 tower_forward(net, side, k, n, blk.acts[side], blk.ld[side], head_w + side * hl * HEAD,
                               head_b + side * HEAD, blk.out[side]);
@@ -636,11 +544,11 @@ static void loss_grad(int n, int A, float *const *out, const int64_t *act, const
         float top = l[0];
         for (int a = 1; a < A; a++) top = l[a] > top ? l[a] : top;
         float z = 0.0f, logp[HEAD], p[HEAD];
-        for (int a = 0; a < A; a++) z += p[a] = expf(l[a] - top);
-        float lz = logf(z), entropy = 0.0f, inv_z = 1.0f / z; /* one exp per action, not two */
+        for (int a = 0; a < A; a++) z += expf(l[a] - top);
+        float lz = logf(z), entropy = 0.0f;
         for (int a = 0; a < A; a++) {
             logp[a] = l[a] - top - lz;
-            p[a] *= inv_z;
+            p[a] = expf(logp[a]);
             entropy -= p[a] * logp[a];
         }
         float ratio = expf(logp[act[s]] - logp_old[s]);
@@ -668,34 +576,6 @@ static void loss_grad(int n, int A, float *const *out, const int64_t *act, const
     }
 }
 
-/* The first layer's gradients from g (n, 2h0), d loss / d its pre-activation of n samples with
- * codes (n, HW): into the bias, the urgency rows' sum g_urg and each changed cell's rows of g_w
- * (marked in touched); the base codes' rows get theirs from the bias's at the end (see
- * ppo_grads_range). Each group of COLS columns of a sample's g stays in registers. */
-static void first_layer_grads(const Net *net, const Entries *entries, int n, const float *g,
-                              float *g_w, float *g_bias, float *g_urg, uint8_t *touched) {
-    int h2 = 2 * net->widths[0];
-    for (int s = 0; s < n; s++) {
-        const float *gs = g + (long)s * h2;
-        add_row(g_bias, gs, h2);
-        if (entries->urgent[s]) add_row(g_urg, gs, h2);
-        int m = entries->start[s + 1] - entries->start[s], j = 0;
-        const int32_t *rows = entries->rows + entries->start[s];
-        const float *diffs = entries->diffs + entries->start[s];
-        for (int e = 0; e < m; e++) touched[rows[e]] = 1;
-        for (; j + COLS <= h2; j += COLS) {
-            v8 gv[COLS / 8];
-            for (int v = 0; v < COLS / 8; v++) gv[v] = load8(gs + j + 8 * v);
-            for (int e = 0; e < m; e++) {
-                float *gr = g_w + (long)rows[e] * h2 + j;
-                for (int v = 0; v < COLS / 8; v++) store8(gr + 8 * v, load8(gr + 8 * v) + diffs[e] * gv[v]);
-            }
-        }
-        if (j < h2)
-            for (int e = 0; e < m; e++) axpy(g_w + (long)rows[e] * h2 + j, diffs[e], gs + j, h2 - j);
-    }
-}
-
 /* The gradient of the PPO loss of the minibatch (see ppo.py's ppo_grads) from its positions
  * [begin, end): each member's loss is the mean over the whole minibatch, so the parts of a
  * minibatch sum to its gradient. */
@@ -708,11 +588,7 @@ static int ppo_grads_range(const Net *net, const Batch *batch, int begin, int en
     if (A > HEAD || block_layout(net, BLOCK, NULL, &blk)) return -1;
     int wmax = max_width(net);
     size_t heads = 4 * (size_t)hl * HEAD + 4 * HEAD;
-    size_t transposed = 0; /* per side: the output layer's weights (HEAD, hL), then each hidden
-                            * layer's (widths[i + 1], widths[i]) */
-    for (int i = 0; i + 1 < L; i++) transposed += (size_t)net->widths[i] * net->widths[i + 1];
-    transposed = 2 * (transposed + (size_t)hl * HEAD);
-    size_t extra = heads + 2 * (size_t)BLOCK * wmax + transposed + 3 * h2;
+    size_t extra = heads + 2 * (size_t)BLOCK * wmax + (size_t)(wmax + HEAD) * (wmax + HEAD) + 3 * h2;
     extra += (size_t)BLOCK * (2 * hw + 6); /* the gathered block */
     float *mem = get_scratch(blk.floats + extra);
     if (!mem) return -1;
@@ -726,7 +602,7 @@ static int ppo_grads_range(const Net *net, const Batch *batch, int begin, int en
     float *g_head_w = head_b + 2 * HEAD, *g_head_b = g_head_w + 2 * hl * HEAD;
     float *g_a = g_head_b + 2 * HEAD, *g_b = g_a + (size_t)BLOCK * wmax;
     float *w_t = g_b + (size_t)BLOCK * wmax;
-    float *base = w_t + transposed, *urgency = base + h2;
+    float *base = w_t + (size_t)(wmax + HEAD) * (wmax + HEAD), *urgency = base + h2;
 
     for (int i = 0; i + 1 < L; i++) {
         memset(grads->w_hidden[i], 0, sizeof(float) * 2 * K * net->widths[i] * net->widths[i + 1]);
@@ -744,21 +620,6 @@ static int ppo_grads_range(const Net *net, const Batch *batch, int begin, int en
         float *g_urg = urgency + h2;
         memset(g_urg, 0, h2 * sizeof(float));
         uint8_t *touched = grads->touched + (long)k * hw * nc;
-        /* the transposed weights that carry the gradient back, once per member, not per block */
-        float *t = w_t;
-        for (int side = 0; side < 2; side++) {
-            const float *hwt = head_w + side * hl * HEAD;
-            for (int i = 0; i < hl; i++)
-                for (int a = 0; a < HEAD; a++) t[a * hl + i] = hwt[i * HEAD + a];
-            t += (size_t)HEAD * hl;
-            for (int i = L - 2; i >= 0; i--) {
-                int wi = net->widths[i], wo = net->widths[i + 1];
-                const float *w = net->w_hidden[i] + ((long)side * K + k) * wi * wo;
-                for (int r = 0; r < wi; r++)
-                    for (int c = 0; c < wo; c++) t[c * wi + r] = w[r * wo + c];
-                t += (size_t)wi * wo;
-            }
-        }
         /* advantages normalised over the whole minibatch (torch's std: N - 1) */
         double sum = 0.0, sq = 0.0;
         for (int s = 0; s < batch->N; s++) sum += batch->adv[(long)k * batch->n_samples + batch->index[s]];
@@ -773,38 +634,39 @@ static int ppo_grads_range(const Net *net, const Batch *batch, int begin, int en
             int n = end - s0 < BLOCK ? end - s0 : BLOCK;
             gather(batch, hw, k, s0, n, (float)mean, adv_scale, &g_blk);
             const int64_t *codes = g_blk.codes;
-            Entries entries;
-            if (changed_entries(net, codes, n, &entries)) return -1;
-            first_layer(net, k, &entries, n, base, urgency, blk.acts[0][0]);
+            first_layer(net, k, codes, n, base, urgency, blk.acts[0][0]);
             for (int side = 0; side < 2; side++)
                 tower_forward(net, side, k, n, blk.acts[side], blk.ld[side], head_w + side * hl * HEAD,
                               head_b + side * HEAD, blk.out[side]);
             loss_grad(n, A, blk.out, g_blk.act, g_blk.logp, g_blk.adv, g_blk.ret, g_blk.val, clip,
                       ent_coef, vf_coef, total, stats);
 
-            const float *t = w_t;
             for (int side = 0; side < 2; side++) {
                 float *const *acts = blk.acts[side];
                 const long *ld = blk.ld[side];
                 long m = (long)side * K + k;
                 /* output layer: its weight gradient, then the gradient into the last layer */
                 float *gw = g_head_w + side * hl * HEAD, *gb = g_head_b + side * HEAD;
-                gemm(hl, HEAD, n, acts[L - 1], 1, ld[L - 1], blk.out[side], HEAD, gw, HEAD, NULL, 1, 0);
+                gemm(hl, HEAD, n, acts[L - 1], 1, ld[L - 1], blk.out[side], HEAD, gw, HEAD, NULL, 1);
                 for (int s = 0; s < n; s++)
                     for (int a = 0; a < HEAD; a++) gb[a] += blk.out[side][s * HEAD + a];
-                gemm(n, hl, HEAD, blk.out[side], HEAD, 1, t, hl, g_a, hl, NULL, 0, 0);
-                t += (size_t)HEAD * hl;
+                const float *hwt = head_w + side * hl * HEAD;
+                for (int i = 0; i < hl; i++)
+                    for (int a = 0; a < HEAD; a++) w_t[a * hl + i] = hwt[i * HEAD + a];
+                gemm(n, hl, HEAD, blk.out[side], HEAD, 1, w_t, hl, g_a, hl, NULL, 0);
                 for (int i = L - 2; i >= 0; i--) {
                     int wi = net->widths[i], wo = net->widths[i + 1];
                     for (int s = 0; s < n; s++) tanh_backward(g_a + s * wo, acts[i + 1] + s * ld[i + 1], wo);
                     gemm(wi, wo, n, acts[i], 1, ld[i], g_a, wo, grads->w_hidden[i] + m * wi * wo, wo,
-                         NULL, 1, 0);
+                         NULL, 1);
                     float *gbh = grads->b_hidden[i] + m * wo;
                     for (int s = 0; s < n; s++) add_row(gbh, g_a + s * wo, wo);
-                    gemm(n, wi, wo, g_a, wo, 1, t, wi, g_b, wi, NULL, 0, 0);
-                    t += (size_t)wi * wo;
-                    float *swap = g_a;
-                    g_a = g_b, g_b = swap;
+                    const float *w = net->w_hidden[i] + m * wi * wo;
+                    for (int r = 0; r < wi; r++)
+                        for (int c = 0; c < wo; c++) w_t[c * wi + r] = w[r * wo + c];
+                    gemm(n, wi, wo, g_a, wo, 1, w_t, wi, g_b, wi, NULL, 0);
+                    float *t = g_a;
+                    g_a = g_b, g_b = t;
                 }
                 /* into the first layer's half of this side (reusing its slot in the block) */
                 float *x = acts[0];
@@ -814,7 +676,15 @@ static int ppo_grads_range(const Net *net, const Batch *batch, int begin, int en
                 }
             }
             /* first layer: blk.acts[0][0] now holds d loss / d pre-activation (n, 2h0) */
-            first_layer_grads(net, &entries, n, blk.acts[0][0], g_w, g_bias, g_urg, touched);
+            const float *g = blk.acts[0][0];
+            for (int s = 0; s < n; s++) {
+                const float *gs = g + (long)s * h2;
+                const int64_t *c = codes + (long)s * hw;
+                int urgent = c[0] >= net->n_plain;
+                add_row(g_bias, gs, h2);
+                if (urgent) add_row(g_urg, gs, h2);
+                FOR_CHANGED(net, c, urgent, axpy(g_w + row * h2, diff, gs, h2); touched[row] = 1;)
+            }
         }
         /* what every sample's base codes and urgency gave */
         for (int cell = 0; cell < hw; cell++) {
