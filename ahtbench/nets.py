@@ -276,23 +276,40 @@ class PolicyAgent:
     """Plays an `ActorCritic`'s actor: samples from its softmax (or takes the argmax if greedy).
 
     Sampling uses a numpy Generator seeded by `reset`, so a run is reproducible.
+
+    Args:
+        model: the network.
+        greedy: take the most likely action instead of sampling.
+        frozen: the weights never change again (a checkpoint's): the actor then runs from a
+            copy of them in C (`ahtbench.mlp_kernel`), which computes torch's logits bit for bit.
     """
 
-    def __init__(self, model: ActorCritic, greedy: bool = False) -> None:
+    def __init__(self, model: ActorCritic, greedy: bool = False, frozen: bool = False) -> None:
         self.model = model.eval()
         self.greedy = greedy
         self._rng = np.random.default_rng(0)
+        self._actor = None
+        if frozen:
+            from ahtbench.mlp_kernel import FrozenMLP
+
+            self._actor = FrozenMLP(self.model.actor, codes=True)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, greedy: bool = False) -> PolicyAgent:
-        return cls(load_policy(path)[0], greedy=greedy)
+        return cls(load_policy(path)[0], greedy=greedy, frozen=True)
 
     def reset(self, n_games: int, seed: int) -> None:
         self._rng = np.random.default_rng(seed)
 
-    def act(self, obs: np.ndarray) -> np.ndarray:
+    def logits(self, obs: np.ndarray) -> np.ndarray:
+        """(B, H, W, 26) uint8 observations -> (B, 6) float32 logits of the actor."""
+        if self._actor is not None:
+            return self._actor(obs)
         with torch.inference_mode():
-            logits = self.model.logits(obs).numpy()
+            return self.model.logits(obs).numpy()
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        logits = self.logits(obs)
         return logits.argmax(axis=1) if self.greedy else sample_actions(logits, self._rng)
 
 

@@ -7,6 +7,7 @@ How the nets are trained, and why each choice was made, is `ahtbench.train.bc`.
 
 from __future__ import annotations
 
+import ctypes
 import functools
 import hashlib
 import io
@@ -18,7 +19,9 @@ import numpy as np
 import torch
 from torch import nn
 
+from ahtbench import native
 from ahtbench.errors import UserError
+from ahtbench.mlp_kernel import FrozenMLP
 from ahtbench.overcooked.engine import DIRECTION_XY, N_ACTIONS
 from ahtbench.overcooked.layouts import Layout, Tile, get_layout
 from ahtbench.overcooked.observe import N_CHANNELS
@@ -77,7 +80,53 @@ def _layout_tables(layout: Layout):
     return xy, steps, blocked[neighbours], {t: tiles == t for t in Tile}, layout.cells_of(Tile.POT)
 
 
+_C_SOURCE = Path(__file__).with_name("bc.c")
+_C_MAX_CELLS = 4096  # bc.c's MAX_CELLS
+
+
+@functools.cache
+def _c_tables(layout: Layout) -> tuple[np.ndarray, ...]:
+    """`_layout_tables` as bc.c's `hand_features` reads them."""
+    xy, steps, wall, _, pots = _layout_tables(layout)
+    return (
+        np.ascontiguousarray(steps, np.float32),
+        np.ascontiguousarray(xy, np.int64),
+        np.ascontiguousarray(wall, np.uint8),
+        np.ascontiguousarray(layout.tiles, np.uint8),
+        np.ascontiguousarray(pots, np.int64),
+    )
+
+
 def hand_features(obs: np.ndarray, layout: Layout) -> np.ndarray:
+    """`hand_features_numpy` in C (bc.c), value for value; numpy where bc.c cannot be built.
+
+    Args:
+        obs: (B, H, W, 26) uint8 observations of one seat.
+        layout: the kitchen they come from.
+
+    Returns:
+        (B, F) float32.
+    """
+    lib = native.load(_C_SOURCE)
+    if lib is None or layout.n_cells > _C_MAX_CELLS:
+        return hand_features_numpy(obs, layout)
+    steps, xy, wall, tiles, pots = _c_tables(layout)
+    n = obs.shape[0]
+    out = np.empty((n, 2 * (4 + 3 + 3 * 7 + 4) + 6 * len(pots) + 4), np.float32)
+    obs = np.ascontiguousarray(obs, np.uint8)
+    lib.hand_features(
+        ctypes.c_int(n),
+        ctypes.c_int(layout.n_cells),
+        *map(native.pointer, (obs, steps, xy, wall, tiles)),
+        ctypes.c_int(len(pots)),
+        native.pointer(pots),
+        ctypes.c_float(UNREACHABLE),
+        native.pointer(out),
+    )
+    return out
+
+
+def hand_features_numpy(obs: np.ndarray, layout: Layout) -> np.ndarray:
     """Carroll et al.-style features of the acting player, computed from the observation alone.
 
     For each player (own first): facing (4) and held item (onion, plate, soup) one-hots; for
@@ -148,6 +197,7 @@ def hand_features(obs: np.ndarray, layout: Layout) -> np.ndarray:
 
 
 FEATURES = {"hand": hand_features, "grid": grid_features}
+FEATURES_NUMPY = {"hand": hand_features_numpy, "grid": grid_features}  # the reference of FEATURES
 
 
 def features(obs: np.ndarray, layout: Layout, kind: str) -> np.ndarray:
@@ -237,6 +287,8 @@ class BCAgent:
 
     def _setup(self, net, manifest, stochastic, stuck_steps) -> None:
         self.net, self.manifest = net, manifest
+        # the net is frozen from here on: played from a copy of its weights, torch's bits in C
+        self._forward = FrozenMLP(net)
         play = self.manifest["play"]
         self.stochastic = play["stochastic"] if stochastic is None else stochastic
         self.stuck_steps = play["stuck_steps"] if stuck_steps is None else stuck_steps
@@ -253,10 +305,8 @@ class BCAgent:
 
     def probabilities(self, obs: np.ndarray) -> np.ndarray:
         """(B, H, W, 26) -> (B, 6) float64 action probabilities of the net (no anti-stuck)."""
-        with torch.no_grad():
-            x = features(obs, self.layout, self.feature_kind)
-            logits = self.net(torch.from_numpy(x))
-            return torch.softmax(logits.double(), dim=1).numpy()
+        logits = self._forward(features(obs, self.layout, self.feature_kind))
+        return torch.softmax(torch.from_numpy(logits).double(), dim=1).numpy()
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         probs = self.probabilities(obs)

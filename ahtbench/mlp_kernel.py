@@ -1,0 +1,159 @@
+"""A trained MLP as data plus a C kernel (`mlp_kernel.c`): the fixed players' forward pass in one
+call per step, bit for bit what torch computes.
+
+`FrozenMLP` copies the weights of a torch ``Sequential`` of Linear layers with tanh or ReLU
+between them. Before it computes anything in C it checks the kernel against torch on probe
+inputs; where they differ in one bit (another BLAS, another CPU), where the C file cannot be
+built, or for a batch below `MIN_ROWS` (where MKL takes another path), it runs the torch module
+it was given, so its results are torch's everywhere. Weights are copied once: use it for frozen
+networks (checkpoints), never for one still training.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+from ctypes import POINTER, c_int, c_longlong, c_void_p
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from ahtbench import native
+
+SOURCE = Path(__file__).with_name("mlp_kernel.c")
+MIN_ROWS = 4  # MKL's sgemm sums in another order for 1 to 3 rows
+# torch's tanh: MKL's vmsTanh(n, in, out, VML_HA | VML_FTZDAZ_OFF | VML_ERRMODE_IGNORE)
+_TANH_MODE = 0x2 | 0x140000 | 0x100
+_ACTIVATIONS = {nn.Tanh: 0, nn.ReLU: 1}
+
+
+class _Mlp(ctypes.Structure):
+    _fields_ = [
+        ("n_layers", c_int),
+        ("sizes", POINTER(c_int)),
+        ("w", POINTER(c_void_p)),
+        ("b", POINTER(c_void_p)),
+        ("relu", c_int),
+        ("tanh", c_void_p),
+        ("tanh_mode", c_longlong),
+    ]
+
+
+@functools.cache
+def library() -> ctypes.CDLL | None:
+    lib = native.load(SOURCE)
+    if lib is not None:
+        lib.mlp_forward.argtypes = [POINTER(_Mlp), c_int, c_void_p, c_void_p, c_void_p, c_void_p]
+        lib.mlp_forward.restype = c_int
+    return lib
+
+
+@functools.cache
+def _torch_tanh() -> int | None:
+    """The address of the tanh torch calls (MKL's vmsTanh inside libtorch_cpu), or None."""
+    try:
+        lib = ctypes.CDLL(str(Path(torch.__file__).parent / "lib" / "libtorch_cpu.so"))
+        return ctypes.cast(lib.vmsTanh, c_void_p).value
+    except (OSError, AttributeError):
+        return None
+
+
+def status() -> str:
+    """'c' where the kernel can run, else 'torch' and why (it still checks each net)."""
+    if _torch_tanh() is None:
+        return "torch (this torch has no MKL vmsTanh)"
+    return native.status(SOURCE, "torch")
+
+
+class FrozenMLP:
+    """A frozen torch MLP played from a copy of its weights.
+
+    Args:
+        module: ``Sequential`` of Linear layers with one kind of activation (Tanh or ReLU)
+            between them, ending in a Linear layer.
+        codes: whether inputs are uint8 (observations, mostly zeros) rather than float32.
+    """
+
+    def __init__(self, module: nn.Sequential, codes: bool = False) -> None:
+        self.module = module
+        self.codes = codes
+        self.in_c = False
+        layers = list(module)
+        linear = layers[0::2]
+        kinds = {type(m) for m in layers[1::2]}
+        if (
+            library() is None
+            or _torch_tanh() is None
+            or not all(isinstance(m, nn.Linear) for m in linear)
+            or len(kinds) > 1
+            or not kinds <= set(_ACTIVATIONS)
+        ):
+            return
+        self.sizes = [linear[0].in_features, *(m.out_features for m in linear)]
+        weights = []
+        for m in linear:
+            w = m.weight.detach().numpy()
+            wide = m.out_features >= 16 and m.out_features % 8 == 0
+            weights.append(np.ascontiguousarray(w.T if wide else w, np.float32))
+        self._keep = (weights, [np.ascontiguousarray(m.bias.detach().numpy()) for m in linear])
+        self._net = _Mlp(
+            n_layers=len(linear),
+            sizes=(c_int * len(self.sizes))(*self.sizes),
+            w=(c_void_p * len(linear))(*(a.ctypes.data for a in self._keep[0])),
+            b=(c_void_p * len(linear))(*(a.ctypes.data for a in self._keep[1])),
+            relu=_ACTIVATIONS[kinds.pop()] if kinds else 0,
+            tanh=_torch_tanh(),
+            tanh_mode=_TANH_MODE,
+        )
+        self._scratch = np.empty(0, np.float32)
+        self.in_c = True
+        self.in_c = self._agrees_with_torch()
+
+    def _agrees_with_torch(self) -> bool:
+        rng = np.random.default_rng(0)
+        for rows in (MIN_ROWS, 67):
+            shape = (rows, self.sizes[0])
+            if self.codes:
+                x = rng.integers(1, 21, shape).astype(np.uint8) * (rng.random(shape) < 0.1)
+            else:
+                x = rng.standard_normal(shape).astype(np.float32)
+            try:
+                mine = self._c(x)
+            except RuntimeError:
+                return False
+            if not np.array_equal(mine.view(np.uint32), self._torch(x).view(np.uint32)):
+                return False
+        return True
+
+    def _torch(self, x: np.ndarray) -> np.ndarray:
+        with torch.inference_mode():
+            return self.module(torch.from_numpy(x).float()).numpy()
+
+    def _c(self, x: np.ndarray) -> np.ndarray:
+        n = x.shape[0]
+        out = np.empty((n, self.sizes[-1]), np.float32)
+        need = 2 * n * max(self.sizes[1:-1], default=1)
+        if self._scratch.size < need:
+            self._scratch = np.empty(need, np.float32)
+        x = np.ascontiguousarray(x, np.uint8 if self.codes else np.float32)
+        floats, codes = (None, x) if self.codes else (x, None)
+        code = library().mlp_forward(
+            self._net,
+            n,
+            None if floats is None else native.pointer(floats),
+            None if codes is None else native.pointer(codes),
+            native.pointer(out),
+            native.pointer(self._scratch),
+        )
+        if code != 0:
+            raise RuntimeError(f"{SOURCE.name}: no kernel for layer sizes {self.sizes}")
+        return out
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """(B, inputs) uint8 codes or float32 -> (B, outputs) float32, torch's bits."""
+        x = x.reshape(x.shape[0], -1)
+        if self.in_c and x.shape[0] >= MIN_ROWS:
+            return self._c(x)
+        return self._torch(x)

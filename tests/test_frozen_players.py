@@ -1,0 +1,142 @@
+"""The fixed players' C paths (`ahtbench.mlp_kernel`, `partners/bc.c`) decide exactly as the torch
+and numpy code they replace: the same logits and probabilities, bit for bit, and the same actions
+over whole episodes, for every bundled checkpoint and BC partner on the five layouts."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from ahtbench import mlp_kernel
+from ahtbench.nets import PolicyAgent, load_policy
+from ahtbench.overcooked import engine
+from ahtbench.overcooked.layouts import LAYOUTS, get_layout
+from ahtbench.overcooked.observe import observe
+from ahtbench.partners import bc as bc_play
+from ahtbench.scripted import ScriptedChef
+
+REPO = Path(__file__).resolve().parents[1]
+GAMES = 32  # the C path's rows are independent of the batch from MIN_ROWS up
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """As the evaluator plays partners: a second math thread only contends for the cores."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def _checkpoints(layout: str) -> list[Path]:
+    return [
+        *sorted((REPO / "partners" / "self-play" / layout).glob("*.pt")),
+        REPO / "agents" / "examples" / "checkpoints" / f"{layout}.pt",
+        *sorted((REPO / "agents" / "reference" / layout).glob("*.pt")),
+    ]
+
+
+def _episode(layout: str, steps: list) -> None:
+    """One 400-step episode of GAMES games per player, the chef in seat 1: steps[j](obs of
+    seat 0) -> seat-0 actions, for games [j * GAMES, (j + 1) * GAMES), checks what it must."""
+    n = GAMES * len(steps)
+    state = engine.reset(get_layout(layout), n, 7)
+    chef = ScriptedChef(layout)
+    chef.reset(n, 8)
+    for _ in range(engine.HORIZON):
+        obs = observe(state)
+        mine = np.concatenate(
+            [step(obs[0, j * GAMES : (j + 1) * GAMES]) for j, step in enumerate(steps)]
+        )
+        state, *_ = engine.step(state, np.stack([mine, chef.act(obs[1])], axis=1))
+
+
+def _bits(x: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(x).view(np.uint8)
+
+
+def _checked_policy(path: Path):
+    fast = PolicyAgent.from_checkpoint(path)
+    assert fast._actor.in_c, f"{path}: the C kernel disagreed with torch on its probe"
+    reference = PolicyAgent(load_policy(path)[0])  # the torch path
+    fast.reset(GAMES, 3)
+    reference.reset(GAMES, 3)
+
+    def step(obs):
+        assert np.array_equal(_bits(fast.logits(obs)), _bits(reference.logits(obs))), path
+        actions = fast.act(obs)
+        assert np.array_equal(actions, reference.act(obs)), path
+        return actions
+
+    return step
+
+
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_checkpoint_players_choose_torchs_actions_from_torchs_logits(layout):
+    if mlp_kernel.status() != "c":
+        pytest.skip(mlp_kernel.status())
+    _episode(layout, [_checked_policy(path) for path in _checkpoints(layout)])
+
+
+def _checked_bc(path: Path):
+    fast = bc_play.BCAgent(path)
+    assert fast._forward.in_c, f"{path}: the C kernel disagreed with torch on its probe"
+    reference = bc_play.BCAgent(path)
+    net, kind = reference.net, reference.feature_kind
+
+    def torch_probabilities(obs):  # BCAgent.probabilities before the C paths
+        with torch.no_grad():
+            x = torch.from_numpy(bc_play.FEATURES_NUMPY[kind](obs, reference.layout))
+            return torch.softmax(net(x).double(), dim=1).numpy()
+
+    reference.probabilities = torch_probabilities
+    fast.reset(GAMES, 5)
+    reference.reset(GAMES, 5)
+
+    def step(obs):
+        assert np.array_equal(_bits(fast.probabilities(obs)), _bits(torch_probabilities(obs)))
+        actions = fast.act(obs)
+        assert np.array_equal(actions, reference.act(obs)), path
+        return actions
+
+    return step
+
+
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_bc_partners_choose_torchs_actions_from_torchs_probabilities(layout):
+    if mlp_kernel.status() != "c":
+        pytest.skip(mlp_kernel.status())
+    families = ("human-proxy", "bc-train")
+    _episode(
+        layout, [_checked_bc(REPO / "partners" / "bc" / f / f"{layout}-v1.pt") for f in families]
+    )
+
+
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_hand_features_in_c_equal_numpys_for_both_seats(layout):
+    if bc_play.native.load(bc_play._C_SOURCE) is None:
+        pytest.skip("no C compiler")
+    kitchen = get_layout(layout)
+    rng = np.random.default_rng(0)
+    state = engine.reset(kitchen, 64, 1)
+    for _ in range(engine.HORIZON):
+        actions = rng.integers(0, 6, (64, 2))
+        actions[rng.random((64, 2)) < 0.4] = engine.Action.INTERACT
+        state, *_ = engine.step(state, actions)
+        for obs in observe(state):
+            c, numpy = (
+                bc_play.hand_features(obs, kitchen),
+                bc_play.hand_features_numpy(obs, kitchen),
+            )
+            assert c.dtype == numpy.dtype and np.array_equal(_bits(c), _bits(numpy))
+
+
+def test_frozen_mlp_plays_torch_below_min_rows_and_for_unknown_modules():
+    net = torch.nn.Sequential(torch.nn.Linear(8, 16), torch.nn.Sigmoid(), torch.nn.Linear(16, 6))
+    assert not mlp_kernel.FrozenMLP(net).in_c  # no kernel for sigmoid: torch plays it
+    relu = torch.nn.Sequential(torch.nn.Linear(8, 16), torch.nn.ReLU(), torch.nn.Linear(16, 6))
+    frozen = mlp_kernel.FrozenMLP(relu)
+    x = np.random.default_rng(0).standard_normal((mlp_kernel.MIN_ROWS - 1, 8)).astype(np.float32)
+    with torch.no_grad():
+        assert np.array_equal(_bits(frozen(x)), _bits(relu(torch.from_numpy(x)).numpy()))
