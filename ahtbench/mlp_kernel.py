@@ -113,7 +113,8 @@ class FrozenMLP:
 
     def _agrees_with_torch(self) -> bool:
         rng = np.random.default_rng(0)
-        for rows in (MIN_ROWS, 67):
+        # several batch sizes, since a BLAS may block its sums by the number of rows
+        for rows in (MIN_ROWS, 67, 200, 1024):
             shape = (rows, self.sizes[0])
             if self.codes:
                 x = rng.integers(1, 21, shape).astype(np.uint8) * (rng.random(shape) < 0.1)
