@@ -200,82 +200,71 @@ def _interrupted_population_run(
     assert resume.is_file()
 
 
-def test_train_reference_on_ray_writes_the_local_checkpoint_bytes_and_resumes(
-    loopback, tmp_path, monkeypatch
-):
-    import torch
-
+def _trained_checkpoints(out: Path, backend: BackendChoice, entries: list[str], progress=None):
+    """Train `entries` on cramped_room at the smoke budget, seed 0, one torch thread per task;
+    returns every checkpoint written, by path under `out`, with its sha256."""
     from ahtbench.backends.training import train_reference
     from ahtbench.hashing import sha256_file
     from ahtbench.train.entries import BUDGETS
 
-    rows: list[tuple] = []
+    train_reference(
+        ["cramped_room"],
+        entries,
+        BUDGETS["smoke"],
+        out,
+        progress=progress,
+        workers=1 if backend.is_local else 2,
+        threads=1,
+        training_seeds=[0],
+        backend=backend,
+    )
+    return {str(p.relative_to(out)): sha256_file(p) for p in sorted(out.rglob("*.pt"))}
 
-    def train(out: Path, backend: BackendChoice) -> dict[str, str]:
-        train_reference(
-            ["cramped_room"],
-            ["sp", "br8", "br-hgamma"],  # population groups of 8 and 3, two best responses
-            BUDGETS["smoke"],
-            out,
-            progress=lambda task, total, row: rows.append((task, row["update"])),
-            workers=1 if backend.is_local else 2,
-            threads=1,
-            training_seeds=[0],
-            backend=backend,
-        )
-        return {str(p.relative_to(out)): sha256_file(p) for p in sorted(out.rglob("*.pt"))}
+
+@pytest.fixture
+def one_torch_thread():
+    """The driver's torch on one thread, as the tasks are, so local and Ray runs agree."""
+    import torch
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
-    try:
-        with monkeypatch.context() as local_env:  # a cache of its own: nothing restored from it
-            local_env.setenv("AHTBENCH_CACHE", str(tmp_path / "local-cache"))
-            local = train(tmp_path / "local", LOCAL)
-        # The Ray run finds the group of 3 half trained by a driver that died.
-        _interrupted_population_run(
-            tmp_path / "ray" / "cramped_room" / "population", [100, 101, 102], 2
-        )
-        rows.clear()
-        on_ray = train(tmp_path / "ray", loopback.ray)
-    finally:
-        torch.set_num_threads(threads)
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_train_reference_on_ray_writes_the_local_checkpoint_bytes_and_resumes(
+    loopback, tmp_path, monkeypatch, one_torch_thread
+):
+    rows: list[tuple] = []
+    entries = ["sp", "br8", "br-hgamma"]  # population groups of 8 and 3, two best responses
+
+    def progress(task, total, row):
+        rows.append((task, row["update"]))
+
+    with monkeypatch.context() as local_env:  # a cache of its own: nothing restored from it
+        local_env.setenv("AHTBENCH_CACHE", str(tmp_path / "local-cache"))
+        local = _trained_checkpoints(tmp_path / "local", LOCAL, entries, progress)
+    # The Ray run finds the group of 3 half trained by a driver that died.
+    _interrupted_population_run(
+        tmp_path / "ray" / "cramped_room" / "population", [100, 101, 102], 2
+    )
+    rows.clear()
+    on_ray = _trained_checkpoints(tmp_path / "ray", loopback.ray, entries, progress)
     assert len(local) == 11 * 3 + 3  # each population agent with its init and half checkpoints
     assert on_ray == local
     resumed = [update for task, update in rows if "100-102" in task]
     assert resumed and resumed[0] == 3, "the group went on from its resume file (update 3 of 4)"
 
 
-def test_ppo_bc_and_fcp_train_on_ray_to_the_local_bytes(loopback, tmp_path, monkeypatch):
+def test_ppo_bc_and_fcp_train_on_ray_to_the_local_bytes(
+    loopback, tmp_path, monkeypatch, one_torch_thread
+):
     """Entries of any train-visible partners: the BC human (registered, not shipped) and FCP's
     population checkpoints at three points (shipped with the agents)."""
-    import torch
-
-    from ahtbench.backends.training import train_reference
-    from ahtbench.hashing import sha256_file
-    from ahtbench.train.entries import BUDGETS
-
-    def train(out: Path, backend: BackendChoice) -> dict[str, str]:
-        train_reference(
-            ["cramped_room"],
-            ["ppo-bc", "fcp"],
-            BUDGETS["smoke"],
-            out,
-            workers=1 if backend.is_local else 2,
-            threads=1,
-            training_seeds=[0],
-            backend=backend,
-        )
-        return {str(p.relative_to(out)): sha256_file(p) for p in sorted(out.rglob("*.pt"))}
-
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        with monkeypatch.context() as local_env:
-            local_env.setenv("AHTBENCH_CACHE", str(tmp_path / "local-cache"))
-            local = train(tmp_path / "local", LOCAL)
-        on_ray = train(tmp_path / "ray", loopback.ray)
-    finally:
-        torch.set_num_threads(threads)
+    with monkeypatch.context() as local_env:
+        local_env.setenv("AHTBENCH_CACHE", str(tmp_path / "local-cache"))
+        local = _trained_checkpoints(tmp_path / "local", LOCAL, ["ppo-bc", "fcp"])
+    on_ray = _trained_checkpoints(tmp_path / "ray", loopback.ray, ["ppo-bc", "fcp"])
     assert {"cramped_room/ppo-bc.pt", "cramped_room/fcp.pt"} <= set(local)
     assert on_ray == local
 
