@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import hashlib
 from ctypes import POINTER, c_int, c_longlong, c_void_p
 from pathlib import Path
 
@@ -27,6 +28,8 @@ MIN_ROWS = 4  # MKL's sgemm sums in another order for 1 to 3 rows
 # torch's tanh: MKL's vmsTanh(n, in, out, VML_HA | VML_FTZDAZ_OFF | VML_ERRMODE_IGNORE)
 _TANH_MODE = 0x2 | 0x140000 | 0x100
 _ACTIVATIONS = {nn.Tanh: 0, nn.ReLU: 1}
+# `FrozenMLP._fingerprint` -> whether the kernel computed torch's bits on the probes
+_VERDICTS: dict[str, bool] = {}
 
 
 class _Mlp(ctypes.Structure):
@@ -109,7 +112,20 @@ class FrozenMLP:
         )
         self._scratch = np.empty(0, np.float32)
         self.in_c = True
-        self.in_c = self._agrees_with_torch()
+        # An evaluation builds each partner more than once (checked up front, then per layout
+        # played): the same weights get the same verdict, so probe them once per process.
+        key = self._fingerprint()
+        if key not in _VERDICTS:
+            _VERDICTS[key] = self._agrees_with_torch()
+        self.in_c = _VERDICTS[key]
+
+    def _fingerprint(self) -> str:
+        """A digest of everything the probe's verdict depends on in this process: the weights'
+        bits, the layer sizes, the activation and the kind of input."""
+        digest = hashlib.sha256(f"{self.codes} {self._net.relu} {self.sizes}".encode())
+        for array in (*self._keep[0], *self._keep[1]):
+            digest.update(array.tobytes())
+        return digest.hexdigest()
 
     def _agrees_with_torch(self) -> bool:
         rng = np.random.default_rng(0)

@@ -308,6 +308,13 @@ def test_worker_processes_give_the_outcomes_of_this_process(partners):
     )
 
 
+def test_tasks_go_longest_first_and_keep_their_order_among_equals(partners):
+    from ahtbench.evaluate.workers import longest_first
+
+    small, big = _reference_tasks_on_both_fake_layouts(partners)  # 5x4 and 5x5 cells
+    assert longest_first([small, big, small]) == [big, small, small]
+
+
 def test_with_two_workers_this_process_plays_layouts_too(partners):
     from ahtbench.evaluate import play_tasks
     from ahtbench.evaluate.workers import _Players

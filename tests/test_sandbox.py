@@ -381,6 +381,35 @@ def test_files_loaded_by_an_agent_file_are_recorded():
         assert str(EXAMPLES / "checkpoints" / "cramped_room.pt") in sandbox.inputs
 
 
+def test_files_loaded_ahead_by_prefetch_are_recorded_as_by_load():
+    with Sandbox(inspect_submission(EXAMPLES / "torch_policy_agent.py")) as sandbox:
+        sandbox.prefetch("cramped_room", "counter_circuit")
+        sandbox.load("counter_circuit")
+        assert {
+            str(EXAMPLES / "checkpoints" / f"{lay}.pt")
+            for lay in ("cramped_room", "counter_circuit")
+        } <= sandbox.inputs
+
+
+def test_a_prefetched_agent_acts_exactly_like_a_loaded_one():
+    sub = inspect_submission(EXAMPLES / "random_agent.py")
+    with Sandbox(sub) as loaded, Sandbox(sub) as ahead:
+        loaded.load("cramped_room")
+        ahead.prefetch("cramped_room")
+        one, two = loaded.agent("cramped_room"), ahead.agent("cramped_room")
+        one.reset(4, 9)
+        two.reset(4, 9)
+        assert all(np.array_equal(one.act(_obs()), two.act(_obs())) for _ in range(5))
+
+
+def test_a_prefetched_load_that_raises_fails_at_load_with_one_line(tmp_path):
+    sub = _write(tmp_path, "raise RuntimeError('no weights here')\n")
+    with Sandbox(sub) as sandbox:
+        sandbox.prefetch("cramped_room")  # sends the request only
+        with pytest.raises(SubmissionError, match="no weights here"):
+            sandbox.load("cramped_room")
+
+
 def _alive(pid):
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()

@@ -34,7 +34,13 @@ from ahtbench.evaluate.references import (
 )
 from ahtbench.evaluate.shipped import import_shipped
 from ahtbench.evaluate.summary import summarize
-from ahtbench.evaluate.workers import Task, _Players, play_tasks, submission_files
+from ahtbench.evaluate.workers import (
+    Task,
+    _Players,
+    longest_first,
+    play_tasks,
+    submission_files,
+)
 from ahtbench.hashing import sha256_file
 from ahtbench.kitchens import partner_set as kitchen_partners
 from ahtbench.kitchens import registry as kitchens
@@ -143,8 +149,6 @@ def evaluate(
         )
     partner_set = partner_set or PartnerSet(config.registry)
     specs = partner_set.held_out(layouts, config.partners)
-    for spec in specs:  # a partner that cannot be built (a missing asset) fails before any run
-        partner_set.build(spec.id)
     pairs = [
         Pair(s.id, str(s.category), s.layout, config.episodes, game_seed(config.seed, s.layout))
         for s in specs
@@ -158,6 +162,9 @@ def evaluate(
         sandbox = Sandbox(submission, config.limits)
         players.sandbox = sandbox
         unenforced = tuple(sandbox.unenforced)  # said in the isolation line and the summary
+        sandbox.prefetch(*layouts)  # the submission loads while the partners are checked
+        for spec in specs:  # a partner that cannot be built (a missing asset) fails before any run
+            partner_set.build(spec.id)
         for layout in layouts:
             sandbox.load(layout)
         inputs = {p: sha256_file(p) for p in sorted(sandbox.inputs) if Path(p).is_file()}
@@ -179,10 +186,12 @@ def evaluate(
             sub_id = store.submission_id(record)
             done = store.finished(sub_id)
             todo = [p for p in pairs if not set(p.runs()) <= done]
-            tasks = [
-                Task(batch, submission, partner_set.module_name, config.limits)
-                for batch in by_layout(todo)
-            ]
+            tasks = longest_first(
+                [
+                    Task(batch, submission, partner_set.module_name, config.limits)
+                    for batch in by_layout(todo)
+                ]
+            )
             # Reference pairs go first: concurrent evaluations of this file wait for them.
             shared = SharedReferences(store, partner_set.version, progress.note)
             tasks = shared.claim(_reference_tasks(store, partner_set, specs, references)) + tasks

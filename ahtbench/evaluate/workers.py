@@ -13,6 +13,7 @@ from ahtbench.evaluate.layout_batch import LayoutOutcome, TimeSplit, play_layout
 from ahtbench.evaluate.pairs import Pair, partner_seed
 from ahtbench.evaluate.partner_set import PartnerSet
 from ahtbench.evaluate.references import Reference
+from ahtbench.overcooked.layouts import get_layout
 from ahtbench.sandbox import Limits, Sandbox
 from ahtbench.submission import Submission, SubmissionError
 
@@ -51,6 +52,18 @@ class Task:
     def episodes(self) -> int:
         return 2 * sum(p.episodes for p in self.pairs)
 
+    @property
+    def work(self) -> int:
+        """A rough measure of the task's cost, for ordering: games times the layout's cells
+        (the submission's input grows with them, and so do most partners' costs)."""
+        return self.episodes * get_layout(self.layout).n_cells
+
+
+def longest_first(tasks: Sequence[Task]) -> list[Task]:
+    """`tasks` in decreasing order of `Task.work` (stable): the big layouts start first, so that
+    no worker is left with one alone at the end while the others wait."""
+    return sorted(tasks, key=lambda task: -task.work)
+
 
 class _Players:
     """Per-process cache of the sandbox, reference agents and partner registry."""
@@ -65,6 +78,9 @@ class _Players:
         if self.sandbox is None or self.sandbox.submission != source:
             self.close()
             self.sandbox = Sandbox(source, limits)
+        # The submission loads (a fresh process imports torch, often seconds) while the
+        # partners are built.
+        self.sandbox.prefetch(layout)
         return self.sandbox.agent(layout)
 
     def partner(self, module: str, partner_id: str):

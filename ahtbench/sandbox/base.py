@@ -12,6 +12,10 @@ import numpy as np
 
 
 class SandboxBase:
+    def prefetch(self, *layouts: str) -> None:
+        """Start loading `layouts` without waiting where the sandbox can (a submission process
+        can; in-process, loading waits for `load` or `reset`)."""
+
     def act(self, obs: np.ndarray) -> np.ndarray:
         self.send_act(obs)
         return self.receive_act()

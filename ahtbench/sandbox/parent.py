@@ -67,6 +67,8 @@ class Sandbox(SandboxBase):
         self.time_used = 0.0
         self.inputs: set[str] = set()
         self._loaded: set[str] = set()
+        # loads sent ahead (`prefetch`), answered in order: (layout, phase, time sent)
+        self._pending: list[tuple[str, str, float]] = []
         self._proc: subprocess.Popen | None = None
         self._workdir: str | None = None
         self._namespace_pid: int | None = None
@@ -285,10 +287,15 @@ class Sandbox(SandboxBase):
 
     # -- the channel -----------------------------------------------------------------------------
 
-    def _reply(self, phase: str, timeout: float, budgeted: bool = True) -> dict | None:
-        """Wait for the child's answer; None for an act acknowledgement, else its JSON dict."""
+    def _reply(
+        self, phase: str, timeout: float, budgeted: bool = True, since: float | None = None
+    ) -> dict | None:
+        """Wait for the child's answer; None for an act acknowledgement, else its JSON dict.
+
+        `since` (default: now) is when the child started on the request: the timeout and the
+        budget count from then."""
+        start = time.perf_counter() if since is None else since
         wait = min(timeout, self.limits.total_s - self.time_used) if budgeted else timeout
-        start = time.perf_counter()
         try:
             message = channel.read_message(self._recv_fd, self._poller, start + max(wait, 0.0))
         except (channel.ChannelClosed, OSError):
@@ -319,6 +326,7 @@ class Sandbox(SandboxBase):
     def _request(self, phase: str, timeout: float, tag: bytes, body: bytes = b"") -> dict | None:
         if self._proc is None:
             raise SubmissionError(f"{self.submission.describe()}: the sandbox is closed")
+        self._settle()  # the answers to loads sent ahead come first
         try:
             channel.write(self._send_fd, tag, body)
         except OSError:
@@ -330,14 +338,49 @@ class Sandbox(SandboxBase):
 
     # -- the Agent operations --------------------------------------------------------------------
 
+    def _load_phase(self, layout: str) -> str:
+        first = not self._loaded and not self._pending
+        return f"import + make_agent({layout!r})" if first else f"make_agent({layout!r})"
+
     def load(self, layout: str) -> None:
         """Import the submission (once) and make its agent for `layout`."""
+        self._settle()
         if layout in self._loaded:
             return
-        phase = f"make_agent({layout!r})" if self._loaded else f"import + make_agent({layout!r})"
-        reply = self._control(phase, self.limits.load_s, op="load", layout=layout)
+        reply = self._control(
+            self._load_phase(layout), self.limits.load_s, op="load", layout=layout
+        )
         self.inputs.update(reply.get("inputs", []))
         self._loaded.add(layout)
+
+    def prefetch(self, *layouts: str) -> None:
+        """Ask the submission to load `layouts` without waiting, so that its import (torch,
+        often seconds) runs while the evaluator builds the partners; `load`, `reset` and
+        every other request first collect the answers, with the same limits as `load`."""
+        if self._proc is None:
+            raise SubmissionError(f"{self.submission.describe()}: the sandbox is closed")
+        for layout in layouts:
+            if layout in self._loaded or any(p[0] == layout for p in self._pending):
+                continue
+            phase = self._load_phase(layout)
+            message = json.dumps({"op": "load", "layout": layout}).encode()
+            try:
+                channel.write(self._send_fd, channel.JSON, message)
+            except OSError:
+                raise self._death(phase) from None
+            self._pending.append((layout, phase, time.perf_counter()))
+
+    def _settle(self) -> None:
+        """Wait for the answers to the loads `prefetch` sent. The child answers one after the
+        other, so each load's time (its limit, the budget) counts from the answer before it."""
+        previous = None
+        while self._pending:
+            layout, phase, sent = self._pending.pop(0)
+            since = sent if previous is None else max(sent, previous)
+            reply = self._reply(phase, self.limits.load_s, since=since) or {}
+            previous = time.perf_counter()
+            self.inputs.update(reply.get("inputs", []))
+            self._loaded.add(layout)
 
     def reset(self, layout: str, n_games: int, seed: int) -> None:
         """Start `n_games` new games of `layout` for the submission's agent of that layout."""
@@ -372,6 +415,7 @@ class Sandbox(SandboxBase):
         """
         if self._proc is None:
             raise SubmissionError(f"{self.submission.describe()}: the sandbox is closed")
+        self._settle()
         start = 0
         for part in parts:
             stop = start + len(part)
