@@ -168,6 +168,11 @@ class FrozenMLP:
             raise RuntimeError(f"{SOURCE.name}: no kernel for layer sizes {self.sizes}")
         return out
 
+    def __reduce__(self):
+        # Rebuilt from the torch module where unpickled (a trainer's resume state holds its BC
+        # partner): the C structures point into this process's memory.
+        return (FrozenMLP, (self.module, self.codes))
+
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """(B, inputs) uint8 codes or float32 -> (B, outputs) float32, torch's bits."""
         x = x.reshape(x.shape[0], -1)
