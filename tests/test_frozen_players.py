@@ -60,11 +60,18 @@ def _checked_policy(path: Path):
     fast = PolicyAgent.from_checkpoint(path)
     assert fast._actor.in_c, f"{path}: the C kernel disagreed with torch on its probe"
     reference = PolicyAgent(load_policy(path)[0])  # the torch path
-    fast.reset(GAMES, 3)
-    reference.reset(GAMES, 3)
+    return _lockstep(fast, reference, lambda obs: (fast.logits(obs), reference.logits(obs)), path)
+
+
+def _lockstep(fast, reference, outputs, path: Path, seed: int = 3):
+    """A player for `_episode` that plays `fast`, asserting at every step that `outputs(obs)`
+    gives the same bits for both and that both choose the same actions."""
+    fast.reset(GAMES, seed)
+    reference.reset(GAMES, seed)
 
     def step(obs):
-        assert np.array_equal(_bits(fast.logits(obs)), _bits(reference.logits(obs))), path
+        mine, torchs = outputs(obs)
+        assert np.array_equal(_bits(mine), _bits(torchs)), path
         actions = fast.act(obs)
         assert np.array_equal(actions, reference.act(obs)), path
         return actions
@@ -91,16 +98,8 @@ def _checked_bc(path: Path):
             return torch.softmax(net(x).double(), dim=1).numpy()
 
     reference.probabilities = torch_probabilities
-    fast.reset(GAMES, 5)
-    reference.reset(GAMES, 5)
-
-    def step(obs):
-        assert np.array_equal(_bits(fast.probabilities(obs)), _bits(torch_probabilities(obs)))
-        actions = fast.act(obs)
-        assert np.array_equal(actions, reference.act(obs)), path
-        return actions
-
-    return step
+    outputs = lambda obs: (fast.probabilities(obs), torch_probabilities(obs))  # noqa: E731
+    return _lockstep(fast, reference, outputs, path, seed=5)
 
 
 @pytest.mark.parametrize("layout", LAYOUTS)
