@@ -28,6 +28,7 @@ from ahtbench.leaderboard import plots
 from ahtbench.store import RunKey, RunResult, Store, SubmissionRecord
 from ahtbench.train.entries import ENTRIES
 from tests import doc_pages
+from tests.stored_episodes import episode_rows, mean_returns
 
 REPO = Path(__file__).resolve().parents[1]
 FAKE = "tests.fixtures.fake_partners"
@@ -127,14 +128,12 @@ def _newest_id(db: Path, name: str) -> int:
 
 
 def _cell_means(db: Path, sid: int) -> dict[tuple[str, str, int], float]:
-    rows = _sql(
+    return mean_returns(
         db,
-        "SELECT r.layout, r.partner_id, r.seat, AVG(e.return) FROM episodes e "
-        "JOIN runs r ON e.run_id = r.id WHERE r.submission_id = ? AND r.status = 'done' "
-        "GROUP BY r.layout, r.partner_id, r.seat",
+        "SELECT r.layout, r.partner_id, r.seat, e.data FROM run_episodes e "
+        "JOIN runs r ON e.run_id = r.id WHERE r.submission_id = ? AND r.status = 'done'",
         sid,
     )
-    return {(lay, pid, seat): mean for lay, pid, seat, mean in rows}
 
 
 def _task_means(db: Path, sid: int) -> dict[tuple[str, str], float]:
@@ -245,11 +244,14 @@ def test_overall_ci_contains_the_score(board):
 
 
 def test_episodes_equal_the_store(db, board):
-    total = _sql(
-        db,
-        "SELECT COUNT(*) FROM episodes e JOIN runs r ON e.run_id = r.id WHERE r.submission_id = ?",
-        _newest_id(db, "SP"),
-    )[0][0]
+    total = len(
+        episode_rows(
+            db,
+            "SELECT e.data FROM run_episodes e JOIN runs r ON e.run_id = r.id "
+            "WHERE r.submission_id = ?",
+            _newest_id(db, "SP"),
+        )
+    )
     assert _row(board, "SP").episodes == total
 
 
@@ -404,9 +406,9 @@ def test_proxy_human_mean_and_se_equal_the_store(db, paper, layout):
     sid = _newest_id(db, "BR(8)")
     returns = [
         r
-        for (r,) in _sql(
+        for _, r, _, _ in episode_rows(
             db,
-            "SELECT e.return FROM episodes e JOIN runs r ON e.run_id = r.id WHERE "
+            "SELECT e.data FROM run_episodes e JOIN runs r ON e.run_id = r.id WHERE "
             "r.submission_id = ? AND r.partner_id = ?",
             sid,
             f"human-proxy/{layout}-v1",

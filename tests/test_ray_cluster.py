@@ -26,6 +26,7 @@ from ray.cluster_utils import Cluster  # noqa: E402
 
 from ahtbench.backends import LOCAL, BackendChoice  # noqa: E402
 from ahtbench.evaluate import EvalConfig, Progress, Reference, evaluate  # noqa: E402
+from tests.stored_episodes import episode_rows  # noqa: E402
 
 pytestmark = pytest.mark.ray
 
@@ -98,16 +99,14 @@ def _config(path: Path, db: Path, layouts, backend: BackendChoice = LOCAL, **kw)
 
 def _episodes(db: Path) -> list[tuple]:
     """Every stored episode of every submission, without timings."""
-    con = sqlite3.connect(db)
-    try:
-        return con.execute(
-            "SELECT s.name, r.partner_id, r.layout, r.seat, r.seed, r.status, e.episode, "
-            "e.return, e.soups, e.shaped, e.partner_shaped FROM episodes e "
-            "JOIN runs r ON r.id = e.run_id JOIN submissions s ON s.id = r.submission_id "
-            "ORDER BY 1, 2, 3, 4, 5, 7"
-        ).fetchall()
-    finally:
-        con.close()
+    return sorted(
+        episode_rows(
+            db,
+            "SELECT s.name, r.partner_id, r.layout, r.seat, r.seed, r.status, e.data "
+            "FROM run_episodes e JOIN runs r ON r.id = e.run_id "
+            "JOIN submissions s ON s.id = r.submission_id",
+        )
+    )
 
 
 @pytest.fixture(scope="module")

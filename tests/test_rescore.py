@@ -11,6 +11,7 @@ import pytest
 from ahtbench import stats
 from ahtbench.evaluate import EvalConfig, PartnerSet, evaluate
 from ahtbench.evaluate.references import CHEF, FLOOR
+from tests.stored_episodes import mean_returns
 
 REPO = Path(__file__).resolve().parents[1]
 FAKE = "tests.fixtures.fake_partners"
@@ -43,17 +44,12 @@ def _forget_the_floor(db: Path) -> None:
 
 
 def _task_means(db: Path, name: str) -> dict[str, float]:
-    con = sqlite3.connect(db)
-    try:
-        rows = con.execute(
-            "SELECT r.partner_id, AVG(e.return) FROM episodes e JOIN runs r ON e.run_id = r.id "
-            "JOIN submissions s ON r.submission_id = s.id WHERE s.name = ? "
-            "GROUP BY r.partner_id",
-            (name,),
-        ).fetchall()
-    finally:
-        con.close()
-    return dict(rows)
+    return mean_returns(
+        db,
+        "SELECT r.partner_id, e.data FROM run_episodes e JOIN runs r ON e.run_id = r.id "
+        "JOIN submissions s ON r.submission_id = s.id WHERE s.name = ?",
+        name,
+    )
 
 
 @pytest.fixture(scope="module")

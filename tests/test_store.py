@@ -174,21 +174,66 @@ def test_fresh_store_passes_integrity_check(db):
     assert db.integrity() == "ok"
 
 
-def test_version_1_file_upgrades_to_episodes_without_rowid_keeping_every_episode(
-    tmp_path, monkeypatch
-):
+def test_version_1_file_upgrades_to_packed_episodes_keeping_every_episode(tmp_path):
     path = tmp_path / "v1.sqlite"
     with Store(tmp_path / "current.sqlite") as s:
         sid = s.submission_id(_record())
-        s.record_run(sid, _key(), _result())
+        s.record_run(sid, _key(), replace(_result(), returns=np.array([0.0, 40, 20])))
+        s.record_run(sid, _key(seat=1), _result())
         before = s.episodes().to_dict("records")
     _write_version_1_copy(tmp_path / "current.sqlite", path)
     with Store(path) as s:
         assert s.db.execute("PRAGMA user_version").fetchone()[0] == store_module.SCHEMA_VERSION
-        assert s.episodes().to_dict("records") == before and before
-        sql = s.db.execute("SELECT sql FROM sqlite_master WHERE name = 'episodes'").fetchone()[0]
-        assert "WITHOUT ROWID" in sql
+        assert s.episodes().to_dict("records") == before and len(before) == 6
+        tables = {row[0] for row in s.db.execute("SELECT name FROM sqlite_master")}
+        assert "episodes" not in tables and "run_episodes" in tables
         assert s.integrity() == "ok"
+
+
+def test_a_read_only_store_reads_an_older_files_episodes_and_leaves_it_as_it_is(tmp_path):
+    with Store(tmp_path / "current.sqlite") as s:
+        s.record_run(s.submission_id(_record()), _key(), _result())
+        before = s.episodes().to_dict("records")
+    old = tmp_path / "v1.sqlite"
+    _write_version_1_copy(tmp_path / "current.sqlite", old)
+    data = old.read_bytes()
+    with Store(old, readonly=True) as s:
+        assert s.episodes().to_dict("records") == before
+    assert old.read_bytes() == data
+
+
+def test_packed_episodes_are_smaller_than_a_row_per_episode(tmp_path):
+    # what version 4 is for: the bundled file's episodes took 7.3 MB as rows
+    rng = np.random.default_rng(0)
+    result = replace(
+        _result(n=100),
+        returns=20.0 * rng.integers(0, 12, 100),
+        shaped=rng.integers(0, 200, 100).astype(float),
+        partner_shaped=rng.integers(0, 200, 100).astype(float),
+    )
+    with Store(tmp_path / "current.sqlite") as s:
+        sid = s.submission_id(_record())
+        for seat in (0, 1):
+            for seed in range(50):
+                key = RunKey("idle/cramped_room-v1", "floor", "cramped_room", seat, seed, 100)
+                s.record_run(sid, key, result)
+    _write_version_1_copy(tmp_path / "current.sqlite", tmp_path / "v1.sqlite")
+    rows, packed = (
+        _table_bytes(tmp_path / name, table)
+        for name, table in [
+            ("v1.sqlite", "episodes"),
+            ("current.sqlite", "run_episodes"),
+        ]
+    )
+    assert packed < rows / 2
+
+
+def _table_bytes(path, table):
+    con = sqlite3.connect(path)
+    try:
+        return con.execute("SELECT SUM(pgsize) FROM dbstat WHERE name = ?", (table,)).fetchone()[0]
+    finally:
+        con.close()
 
 
 def _write_version_1_copy(source, path):
@@ -196,9 +241,31 @@ def _write_version_1_copy(source, path):
     con = sqlite3.connect(path, isolation_level=None)
     con.executescript(store_module.MIGRATIONS[1] + "; PRAGMA user_version = 1;")
     con.execute("ATTACH ? AS src", (str(source),))
-    for table in ("submissions", "runs", "episodes"):
+    for table in ("submissions", "runs"):
         con.execute(f"INSERT INTO {table} SELECT * FROM src.{table}")
     con.execute("DETACH src")
+    with Store(source, readonly=True) as s:
+        episodes = s.episodes()
+    run_ids = {
+        tuple(key): run_id
+        for run_id, *key in con.execute(
+            "SELECT id, submission_id, partner_id, layout, seat, seed, episodes FROM runs"
+        )
+    }
+    con.executemany(
+        "INSERT INTO episodes VALUES (?, ?, ?, ?, ?, ?)",
+        [
+            (
+                run_ids[(e.submission_id, e.partner_id, e.layout, e.seat, e.seed, e.episodes)],
+                e.episode,
+                e["return"],
+                e.soups,
+                e.shaped,
+                e.partner_shaped,
+            )
+            for _, e in episodes.iterrows()
+        ],
+    )
     con.close()
 
 

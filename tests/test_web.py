@@ -23,6 +23,7 @@ from ahtbench.overcooked.layouts import get_layout
 from ahtbench.web.game import NO_KEY, Game
 from ahtbench.web.records import GameStart, GameStore, game_rows, replay_game
 from ahtbench.web.study import assignment, study_pairs
+from tests.stored_episodes import episode_rows
 
 websockets = pytest.importorskip("websockets")
 pytest.importorskip("starlette")
@@ -49,12 +50,13 @@ def rows(db) -> list[dict]:
 
 
 def runs(db) -> list[tuple]:
-    with contextlib.closing(sqlite3.connect(db)) as conn:
-        return conn.execute(
-            "SELECT r.partner_id, r.category, r.status, r.error, s.name, e.return FROM runs r "
-            "JOIN submissions s ON r.submission_id = s.id "
-            "LEFT JOIN episodes e ON e.run_id = r.id ORDER BY r.id"
-        ).fetchall()
+    rows = episode_rows(
+        db,
+        "SELECT r.partner_id, r.category, r.status, r.error, s.name, e.data FROM runs r "
+        "JOIN submissions s ON r.submission_id = s.id "
+        "LEFT JOIN run_episodes e ON e.run_id = r.id ORDER BY r.id",
+    )
+    return [(*head, ret) for *head, _, ret, _, _ in rows]
 
 
 def _recorded_game(tmp_path, steps=60):

@@ -22,6 +22,7 @@ from pathlib import Path
 import pytest
 
 from ahtbench.web.records import game_rows, replay_game, step_rows
+from tests.stored_episodes import episode_rows
 
 pytest.importorskip("starlette")
 pytest.importorskip("uvicorn")
@@ -133,11 +134,12 @@ def test_score_on_the_page_equals_the_stored_return(played):
     db, results, _ = played
     with contextlib.closing(sqlite3.connect(db)) as conn:
         stored = {g["id"]: g["return"] for g in game_rows(conn)}
-        episode = dict(
-            conn.execute(
-                "SELECT r.seed, e.return FROM episodes e JOIN runs r ON e.run_id = r.id"
-            ).fetchall()
-        )
+        episode = {
+            seed: ret
+            for seed, _, ret, _, _ in episode_rows(
+                conn, "SELECT r.seed, e.data FROM run_episodes e JOIN runs r ON e.run_id = r.id"
+            )
+        }
         seeds = {g["id"]: g["seed"] for g in game_rows(conn)}
     for score, hud, game_id in results:
         assert score == hud == stored[game_id] == episode[seeds[game_id]]

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sqlite3
 import sys
 import tempfile
 import time
@@ -27,15 +26,13 @@ DEFAULT_SUBMISSION = Path(__file__).resolve().parents[2] / "agents/examples/torc
 
 
 def _episodes(db: Path) -> list[tuple]:
-    con = sqlite3.connect(db)
-    try:
-        return con.execute(
-            "SELECT s.name, r.partner_id, r.layout, r.seat, r.seed, e.episode, e.return "
-            "FROM episodes e JOIN runs r ON r.id = e.run_id "
-            "JOIN submissions s ON s.id = r.submission_id ORDER BY 1, 2, 3, 4, 5, 6"
-        ).fetchall()
-    finally:
-        con.close()
+    """(name, partner, layout, seat, seed, episode, return) of every episode, sorted."""
+    from ahtbench.store import Store
+
+    with Store(db, readonly=True) as store:
+        df = store.episodes()
+    columns = ["name", "partner_id", "layout", "seat", "seed", "episode", "return"]
+    return sorted(df[columns].itertuples(index=False, name=None))
 
 
 def time_on_nodes(nodes: int, cpus: int, config_args: dict) -> tuple[float, list[tuple]]:

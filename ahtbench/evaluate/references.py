@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import importlib
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +19,7 @@ import numpy as np
 from ahtbench import __version__
 from ahtbench.hashing import sha256_file
 from ahtbench.store import Store, SubmissionRecord
+from ahtbench.store.records import unpack_episodes
 
 
 @dataclass(frozen=True)
@@ -96,18 +98,26 @@ def _reference_means(
     """
     current = {r.name: _reference_record(r, partner_set_version).fingerprint for r in references}
     rows = store.db.execute(
-        "SELECT r.partner_id, r.layout, s.kind, s.name, s.fingerprint, AVG(e.return), "
-        "COUNT(DISTINCT r.seat) FROM episodes e JOIN runs r ON e.run_id = r.id "
+        "SELECT r.partner_id, r.layout, r.submission_id, s.kind, s.name, s.fingerprint, "
+        "r.seat, e.data FROM run_episodes e JOIN runs r ON e.run_id = r.id "
         "JOIN submissions s ON r.submission_id = s.id WHERE s.is_reference = 1 "
-        "AND r.status = 'done' AND s.partner_set_version = ? AND s.ahtbench_version = ? "
-        "GROUP BY r.partner_id, r.layout, r.submission_id",
+        "AND r.status = 'done' AND s.partner_set_version = ? AND s.ahtbench_version = ?",
         (partner_set_version, __version__),
     )
-    return [
-        (name, partner_id, layout, round(float(mean), NORMALIZER_DIGITS))
-        for partner_id, layout, kind, name, fingerprint, mean, seats in rows
-        if seats == 2 and not (kind == "reference" and current.get(name) != fingerprint)
-    ]
+    groups: dict[tuple, tuple[set[int], list[np.ndarray]]] = {}
+    for partner_id, layout, submission_id, kind, name, fingerprint, seat, data in rows:
+        if kind == "reference" and current.get(name) != fingerprint:
+            continue
+        seats, returns = groups.setdefault((name, partner_id, layout, submission_id), (set(), []))
+        seats.add(seat)
+        returns.append(unpack_episodes(data)[0])
+    means = []
+    for (name, partner_id, layout, _), (seats, returns) in groups.items():
+        if len(seats) == 2:
+            pooled = np.concatenate(returns)
+            mean = math.fsum(pooled) / len(pooled)
+            means.append((name, partner_id, layout, round(mean, NORMALIZER_DIGITS)))
+    return means
 
 
 def _reference_returns(

@@ -13,11 +13,10 @@ import sqlite3
 from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
-
 from ahtbench.evaluate.pairs import Pair
 from ahtbench.evaluate.references import Reference, _reference_record
 from ahtbench.store import RunKey, RunResult, Store
+from ahtbench.store.records import unpack_episodes
 
 BUNDLED_RESULTS = Path(__file__).resolve().parents[2] / "leaderboard" / "results.sqlite"
 
@@ -28,9 +27,7 @@ _RUNS = (
     "AND s.partner_set_version = ? AND s.is_reference = 1 AND r.status = 'done' "
     "AND r.seed = ? AND r.episodes = ? AND r.layout = ?"
 )
-_EPISODES = (
-    "SELECT episode, return, shaped, partner_shaped FROM episodes WHERE run_id = ? ORDER BY episode"
-)
+_EPISODES = "SELECT data FROM run_episodes WHERE run_id = ?"
 
 
 def import_shipped(
@@ -99,11 +96,13 @@ def import_shipped(
 
 def _result(con: sqlite3.Connection, row: tuple, episodes: int) -> RunResult | None:
     run_id, _, _, _, started, wall_s, submission_s = row
-    rows = con.execute(_EPISODES, (run_id,)).fetchall()
-    if [r[0] for r in rows] != list(range(episodes)):
+    row = con.execute(_EPISODES, (run_id,)).fetchone()
+    if row is None:
         return None
-    values = np.array([r[1:] for r in rows], np.float64).reshape(episodes, 3)
-    return RunResult(values[:, 0], values[:, 1], values[:, 2], started, wall_s, submission_s)
+    values = unpack_episodes(row[0])
+    if values.shape[1] != episodes:
+        return None
+    return RunResult(*values.copy(), started, wall_s, submission_s)
 
 
 def _same_file(a: Path, b: Path) -> bool:

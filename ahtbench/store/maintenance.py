@@ -63,7 +63,11 @@ def check(path: str | Path) -> StoreReport:
             references=_count(db, "SELECT COUNT(*) FROM submissions WHERE is_reference = 1"),
             runs_done=_count(db, "SELECT COUNT(*) FROM runs WHERE status = 'done'"),
             runs_failed=_count(db, "SELECT COUNT(*) FROM runs WHERE status = 'failed'"),
-            episodes=_count(db, "SELECT COUNT(*) FROM episodes"),
+            episodes=_count(
+                db,
+                "SELECT COALESCE(SUM(r.episodes), 0) FROM run_episodes e "
+                "JOIN runs r ON e.run_id = r.id",
+            ),
             claims=_count(db, "SELECT COUNT(*) FROM claims"),
             problems=tuple(problems),
         )

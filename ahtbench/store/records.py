@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import zlib
 from dataclasses import dataclass
 from datetime import UTC, datetime
 
@@ -67,3 +68,21 @@ class RunResult:
 
 def now() -> str:
     return datetime.now(UTC).isoformat(timespec="milliseconds")
+
+
+EPISODE_COLUMNS = ("return", "shaped", "partner_shaped")
+"""What a run stores per episode, in `pack_episodes` order (soups are return / 20)."""
+
+
+def pack_episodes(returns, shaped, partner_shaped) -> bytes:
+    """One run's episodes as one value: its `EPISODE_COLUMNS` as little-endian float64 rows,
+    zlib-compressed. Lossless, and about a seventh of the bytes of a table row per episode
+    (returns and shaped rewards are small whole numbers), which keeps the bundled results file
+    small as the board grows."""
+    rows = np.stack([np.asarray(a, np.float64) for a in (returns, shaped, partner_shaped)])
+    return zlib.compress(rows.astype("<f8").tobytes(), 9)
+
+
+def unpack_episodes(data: bytes) -> np.ndarray:
+    """`pack_episodes`'s rows again: (3, episodes) float64."""
+    return np.frombuffer(zlib.decompress(data), "<f8").reshape(len(EPISODE_COLUMNS), -1)

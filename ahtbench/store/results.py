@@ -28,9 +28,17 @@ from ahtbench.store.connection import (
     store_error,
     translated,
 )
-from ahtbench.store.records import RunKey, RunResult, SubmissionRecord, now
+from ahtbench.store.records import (
+    EPISODE_COLUMNS,
+    RunKey,
+    RunResult,
+    SubmissionRecord,
+    now,
+    pack_episodes,
+    unpack_episodes,
+)
 from ahtbench.store.schema import (
-    READABLE_FROM,
+    SCHEMA_VERSION,
     StoreError,
     check_version,
     migrate,
@@ -73,6 +81,11 @@ def _header(identity: tuple[int, int]) -> bytes | None:
             _FD_CACHE[identity] = fd
             return header
     return None
+
+
+def _soups(returns: np.ndarray) -> np.ndarray:
+    """Soups delivered, from the sparse team return (each soup is worth DELIVERY_REWARD)."""
+    return np.rint(returns / DELIVERY_REWARD).astype(np.int64)
 
 
 def _guarded(method):
@@ -125,8 +138,8 @@ class Store:
         if self.readonly:
             version = schema_version(self.db)
             check_version(version, self.path)
-            if version < READABLE_FROM:
-                retry_busy(lambda: migrate(self.db, self.path), deadline)
+            if version < SCHEMA_VERSION:
+                self.db = retry_busy(self._migrated_copy, deadline)
             self.db.execute("PRAGMA query_only = ON")
             return
         retry_busy(lambda: self.db.execute("PRAGMA journal_mode = WAL").fetchone(), deadline)
@@ -140,6 +153,19 @@ class Store:
                 "another --db"
             )
         retry_busy(lambda: migrate(self.db, self.path), deadline)
+
+    def _migrated_copy(self) -> sqlite3.Connection:
+        """An older file read through a migrated copy in memory: the reader sees the current
+        tables, and the file stays byte for byte as it is (it may be another ahtbench's)."""
+        copy = sqlite3.connect(":memory:", isolation_level=None)
+        try:
+            self.db.backup(copy)
+            migrate(copy, self.path)
+        except BaseException:
+            copy.close()
+            raise
+        self.db.close()
+        return copy
 
     def close(self) -> None:
         if self.db is not None:
@@ -316,9 +342,6 @@ class Store:
         self.record_runs(submission_id, [(key, result)])
 
     def _insert_run(self, submission_id: int, key: RunKey, result: RunResult) -> None:
-        n = key.episodes
-        returns = np.asarray(result.returns, np.float64)
-        soups = np.rint(returns / DELIVERY_REWARD).astype(np.int64)
         self._delete_failed(submission_id, key)
         cur = self.db.execute(
             "INSERT INTO runs (submission_id, partner_id, category, layout, seat, seed, "
@@ -331,26 +354,16 @@ class Store:
                 key.layout,
                 key.seat,
                 key.seed,
-                n,
+                key.episodes,
                 result.started,
                 now(),
                 float(result.wall_s),
                 float(result.submission_s),
             ),
         )
-        run_id = cur.lastrowid
-        self.db.executemany(
-            "INSERT INTO episodes (run_id, episode, return, soups, shaped, partner_shaped) "
-            "VALUES (?, ?, ?, ?, ?, ?)",
-            zip(
-                [run_id] * n,
-                range(n),
-                map(float, returns),
-                map(int, soups),
-                map(float, result.shaped),
-                map(float, result.partner_shaped),
-                strict=True,
-            ),
+        self.db.execute(
+            "INSERT INTO run_episodes (run_id, data) VALUES (?, ?)",
+            (cur.lastrowid, pack_episodes(result.returns, result.shaped, result.partner_shaped)),
         )
 
     @_guarded
@@ -442,17 +455,26 @@ class Store:
 
         query = (
             "SELECT s.id AS submission_id, s.name, s.is_reference, r.partner_id, r.category, "
-            "r.layout, r.seat, r.seed, r.episodes, e.episode, e.return, e.soups, e.shaped, "
-            "e.partner_shaped FROM episodes e JOIN runs r ON e.run_id = r.id "
-            "JOIN submissions s ON r.submission_id = s.id WHERE r.status = 'done'"
+            "r.layout, r.seat, r.seed, r.episodes, e.data FROM run_episodes e "
+            "JOIN runs r ON e.run_id = r.id JOIN submissions s ON r.submission_id = s.id "
+            "WHERE r.status = 'done'"
         )
         params: list = []
         if submission_ids is not None:
             ids = list(submission_ids)
             query += f" AND s.id IN ({','.join('?' * len(ids))})"
             params += ids
-        query += " ORDER BY s.id, r.partner_id, r.layout, r.seat, r.seed, r.episodes, e.episode"
-        return pd.read_sql_query(query, self.db, params=params)
+        query += " ORDER BY s.id, r.partner_id, r.layout, r.seat, r.seed, r.episodes"
+        runs = pd.read_sql_query(query, self.db, params=params)
+        values = [unpack_episodes(data) for data in runs.pop("data")]
+        counts = [v.shape[1] for v in values]
+        df = runs.loc[runs.index.repeat(counts)].reset_index(drop=True)
+        df["episode"] = np.concatenate([np.arange(n) for n in counts] or [[]]).astype(np.int64)
+        columns = np.concatenate(values, axis=1) if values else np.empty((3, 0))
+        for name, column in zip(EPISODE_COLUMNS, columns, strict=True):
+            df[name] = column
+        df.insert(df.columns.get_loc("shaped"), "soups", _soups(df["return"].to_numpy()))
+        return df
 
     @_guarded
     def runs(self, submission_id: int | None = None) -> pd.DataFrame:

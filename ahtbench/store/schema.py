@@ -8,18 +8,40 @@ current.
 
 from __future__ import annotations
 
+import itertools
 import sqlite3
+from collections.abc import Callable
 from pathlib import Path
 
 from ahtbench.errors import UserError
+from ahtbench.store.records import pack_episodes
 
-SCHEMA_VERSION = 3
-# Readers (`leaderboard`) open files from this version up without migrating them: the tables
-# they query have not changed since, and a bundled results file stays byte for byte as it is.
-READABLE_FROM = 2
+SCHEMA_VERSION = 4
 
-# MIGRATIONS[v] turns a version v - 1 file into version v (0 = empty file).
-MIGRATIONS: dict[int, str] = {
+
+def _pack_episodes_per_run(db: sqlite3.Connection) -> None:
+    """Version 4: a run's episodes are one row of `run_episodes` (`pack_episodes`), not a row
+    each: the bundled file's 379k episodes took 7.3 MB as rows."""
+    db.execute(
+        "CREATE TABLE run_episodes ("
+        " run_id INTEGER PRIMARY KEY REFERENCES runs(id) ON DELETE CASCADE,"
+        " data BLOB NOT NULL)"  # records.pack_episodes: return, shaped, partner_shaped
+    )
+    rows = db.execute(
+        "SELECT run_id, return, shaped, partner_shaped FROM episodes ORDER BY run_id, episode"
+    )
+    packed = []
+    for run_id, episodes in itertools.groupby(rows, key=lambda row: row[0]):
+        _, returns, shaped, partner_shaped = zip(*episodes, strict=True)
+        packed.append((run_id, pack_episodes(returns, shaped, partner_shaped)))
+    db.executemany("INSERT INTO run_episodes (run_id, data) VALUES (?, ?)", packed)
+    db.execute("DROP TABLE episodes")
+
+
+# MIGRATIONS[v] turns a version v - 1 file into version v (0 = empty file): SQL statements, or
+# a function for what SQL alone cannot do.
+Migration = str | Callable[[sqlite3.Connection], None]
+MIGRATIONS: dict[int, Migration] = {
     1: """
     CREATE TABLE submissions (
         id INTEGER PRIMARY KEY,
@@ -97,6 +119,7 @@ MIGRATIONS: dict[int, str] = {
         PRIMARY KEY (submission_id, partner_id, layout, seed, episodes)
     ) WITHOUT ROWID;
     """,
+    4: _pack_episodes_per_run,
 }
 
 
@@ -149,7 +172,11 @@ def migrate(db: sqlite3.Connection, path: Path | str = "the results file") -> in
         version = schema_version(db)
         check_version(version, path)
         for target in range(version + 1, SCHEMA_VERSION + 1):
-            for statement in _statements(MIGRATIONS[target]):
+            migration = MIGRATIONS[target]
+            if callable(migration):
+                migration(db)
+                continue
+            for statement in _statements(migration):
                 db.execute(statement)
         if version < SCHEMA_VERSION:
             db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
