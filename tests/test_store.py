@@ -198,7 +198,7 @@ def test_a_read_only_store_reads_an_older_files_episodes_and_leaves_it_as_it_is(
     _write_version_1_copy(tmp_path / "current.sqlite", old)
     data = old.read_bytes()
     with Store(old, readonly=True) as s:
-        assert s.episodes().to_dict("records") == before
+        assert s.episodes().to_dict("records") == before and s.file_version == 1
     assert old.read_bytes() == data
 
 

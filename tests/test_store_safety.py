@@ -116,6 +116,7 @@ def test_migration_waiting_for_another_finds_the_file_current(tmp_path):
     first.execute("BEGIN IMMEDIATE")  # another process in the middle of migrating it
     for statement in store_schema._statements(store_schema.MIGRATIONS[3]):
         first.execute(statement)
+    store_schema.MIGRATIONS[4](first)
     first.execute(f"PRAGMA user_version = {store_schema.SCHEMA_VERSION}")
     found = []
     second = sqlite3.connect(path, isolation_level=None, timeout=30, check_same_thread=False)
@@ -427,3 +428,12 @@ def test_submission_that_zeroes_the_store_outside_bwrap_gives_one_line(tmp_path)
     args = ("evaluate", str(agent), *EVALUATE[2:], "--isolation", "process", "--db", str(path))
     line = _one_line_error(_ahtbench(*args))
     assert str(path) in line and "overwritten" in line
+
+
+def test_store_check_of_an_older_file_names_its_version_and_leaves_it(tmp_path):
+    path = _version_2_file(tmp_path / "old.sqlite")
+    before = _digest(path)
+    proc = _ahtbench("store", "check", "--db", str(path))
+    assert proc.returncode == 0, proc.stderr
+    assert "schema version 2" in proc.stdout and "1 submissions" in proc.stdout
+    assert _digest(path) == before

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from ahtbench.store.connection import store_error
 from ahtbench.store.results import Store
-from ahtbench.store.schema import StoreError, schema_version
+from ahtbench.store.schema import StoreError
 
 
 @dataclass(frozen=True)
@@ -57,7 +57,7 @@ def check(path: str | Path) -> StoreReport:
             problems.append(f"{len(orphans)} rows refer to rows that do not exist")
         return StoreReport(
             path=Path(path),
-            schema_version=schema_version(db),
+            schema_version=store.file_version,
             size_bytes=Path(path).stat().st_size,
             submissions=_count(db, "SELECT COUNT(*) FROM submissions"),
             references=_count(db, "SELECT COUNT(*) FROM submissions WHERE is_reference = 1"),

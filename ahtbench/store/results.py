@@ -119,6 +119,7 @@ class Store:
         self.readonly = readonly
         self.me = Claimant.current()
         self.db: sqlite3.Connection | None = None
+        self.file_version = 0  # the schema version of the file itself, once open
         with translated(self.path, self.holders):
             if not self.path.exists():
                 if readonly:
@@ -136,7 +137,7 @@ class Store:
     def _open(self) -> None:
         deadline = time.monotonic() + busy_timeout_s()
         if self.readonly:
-            version = schema_version(self.db)
+            version = self.file_version = schema_version(self.db)
             check_version(version, self.path)
             if version < SCHEMA_VERSION:
                 self.db = retry_busy(self._migrated_copy, deadline)
@@ -153,6 +154,7 @@ class Store:
                 "another --db"
             )
         retry_busy(lambda: migrate(self.db, self.path), deadline)
+        self.file_version = SCHEMA_VERSION
 
     def _migrated_copy(self) -> sqlite3.Connection:
         """An older file read through a migrated copy in memory: the reader sees the current
