@@ -60,3 +60,20 @@ def test_train_reference_with_an_unplayable_grid_exits_2_with_one_line(capsys, t
     assert main(["train-reference", "--layouts", str(grid), "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "dish pile" in err
+
+
+def test_building_the_parser_imports_no_torch():
+    # every command, --help included, would otherwise wait about 1.5 s for torch to load
+    import subprocess
+    import sys
+
+    code = "import sys, ahtbench.cli as c; c.build_parser(); print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_the_parsers_activation_names_are_the_networks():
+    from ahtbench.commands.import_agent import ACTIVATION_NAMES
+    from ahtbench.nets import ACTIVATIONS
+
+    assert ACTIVATION_NAMES == tuple(sorted(ACTIVATIONS))

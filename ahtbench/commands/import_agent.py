@@ -6,7 +6,9 @@ import argparse
 
 from rich.console import Console
 
-from ahtbench.nets import ACTIVATIONS
+# ahtbench.nets.ACTIVATIONS' keys, named here so that building the parser needs no torch
+# (tests/test_cli.py checks both)
+ACTIVATION_NAMES = ("relu", "tanh")
 
 
 def register(subparsers) -> None:
@@ -38,7 +40,7 @@ def register(subparsers) -> None:
     jm.add_argument("--out", required=True, metavar="NAME.pt", help="the checkpoint to write")
     jm.add_argument(
         "--activation",
-        choices=sorted(ACTIVATIONS),
+        choices=ACTIVATION_NAMES,
         default=None,
         help="the network's activation, which the weights do not show; default: the one the "
         "file records (a top-level 'activation' or config['ACTIVATION']), else tanh, "
