@@ -96,10 +96,10 @@ def import_shipped(
 
 def _result(con: sqlite3.Connection, row: tuple, episodes: int) -> RunResult | None:
     run_id, _, _, _, started, wall_s, submission_s = row
-    row = con.execute(_EPISODES, (run_id,)).fetchone()
-    if row is None:
+    packed = con.execute(_EPISODES, (run_id,)).fetchone()
+    if packed is None:
         return None
-    values = unpack_episodes(row[0])
+    values = unpack_episodes(packed[0])
     if values.shape[1] != episodes:
         return None
     return RunResult(*values.copy(), started, wall_s, submission_s)
