@@ -1,13 +1,16 @@
-"""`ahtbench store`: check a results file's integrity and counts, or back it up consistently."""
+"""`ahtbench store`: check a results file's integrity and counts, back it up consistently, or
+prune what no table shows."""
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+from pathlib import Path
 
 from rich.console import Console
 
 from ahtbench.commands import output
+from ahtbench.errors import UserError
 from ahtbench.evaluate.config import DEFAULT_DB
 from ahtbench.store.maintenance import StoreReport, backup, check
 
@@ -15,9 +18,9 @@ from ahtbench.store.maintenance import StoreReport, backup, check
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "store",
-        help="check a results file (integrity, counts) or back it up",
-        description="Look after a results file. Both actions only read it and are safe while "
-        "evaluations write to it.",
+        help="check a results file (integrity, counts), back it up, or prune superseded rows",
+        description="Look after a results file. check and backup only read it; all three are "
+        "safe while evaluations write to it.",
     )
     sub = p.add_subparsers(dest="store_command", metavar="ACTION", required=True)
     ck = sub.add_parser(
@@ -47,6 +50,23 @@ def register(subparsers) -> None:
         help=f"results file to copy (default: {DEFAULT_DB})",
     )
     bk.set_defaults(run=run_backup)
+    pr = sub.add_parser(
+        "prune",
+        help="delete submissions superseded by newer ones of the same name, then VACUUM",
+        description="Delete the submissions that no table shows: those superseded by a newer "
+        "submission of the same name and versions (a retrained or edited agent evaluated "
+        "again), and train-fit runs evaluated again since. Other versions' newest rows, games "
+        "with people, unfinished submissions and those an evaluation is working on are kept, "
+        "so every table reads the same afterwards. Then the file is VACUUMed.",
+    )
+    pr.add_argument(
+        "--db", default=DEFAULT_DB, metavar="PATH", help=f"results file (default: {DEFAULT_DB})"
+    )
+    pr.add_argument(
+        "--dry-run", action="store_true", help="list what would be deleted; change nothing"
+    )
+    output.add_json_option(pr, "what was deleted")
+    pr.set_defaults(run=run_prune)
 
 
 def _size(n_bytes: int) -> str:
@@ -87,4 +107,38 @@ def run_backup(args: argparse.Namespace) -> int:
     out = output.console()
     out.print(f"backed up {args.db} to {args.out} (integrity ok)", highlight=False)
     _print_report(report, out)
+    return 0
+
+
+def run_prune(args: argparse.Namespace) -> int:
+    from ahtbench.leaderboard.prune import prune
+
+    if not Path(args.db).is_file():
+        raise UserError(f"results file {args.db} does not exist; pass another --db")
+    report = prune(args.db, dry_run=args.dry_run)
+    out = output.report_console(args.json)
+    for line in report.submissions:
+        out.print(
+            f"{'would delete' if report.dry_run else 'deleted'} submission {line}",
+            highlight=False,
+            markup=False,
+        )
+    verb = "would delete" if report.dry_run else "deleted"
+    size = (
+        ""
+        if report.dry_run or not report.submissions
+        else f"; {_size(report.size_before)} -> {_size(report.size_after)}"
+    )
+    out.print(
+        f"{args.db}: {verb} {len(report.submissions)} superseded submissions "
+        f"({report.runs} runs){size}",
+        highlight=False,
+        soft_wrap=True,
+    )
+    if args.json:
+        fields = dataclasses.asdict(report)
+        output.write_json(
+            args.json,
+            {**fields, "path": str(report.path), "submissions": list(report.submissions)},
+        )
     return 0

@@ -155,6 +155,15 @@ def renew(db: sqlite3.Connection, me: Claimant, lease_s: float = LEASE_S) -> Non
     )
 
 
+def claimed_submissions(db: sqlite3.Connection, me: Claimant) -> set[int]:
+    """Ids of the submissions on which some process (me included) holds a live claim."""
+    rows = db.execute(
+        "SELECT submission_id, host, pid, pid_started, activity, expires FROM claims"
+    ).fetchall()
+    at = time.time()
+    return {row[0] for row in rows if _is_live(row[1:], me, at)}
+
+
 def live_claims(db: sqlite3.Connection, me: Claimant) -> list[str]:
     """'pid N (activity)' for every live claim of another process."""
     rows = db.execute(
