@@ -1,7 +1,6 @@
 """Reference entry PPO_BC (Carroll et al. 2019): a PPO best response to bc-train, the
-behaviour-cloned human of the train split. One PPO
-checkpoint per layout and training seed, <layout>/ppo-bc.pt (seed 0) and <layout>/ppo-bc-seed<k>.pt, made
-by
+behaviour-cloned human of the train split. One PPO checkpoint per layout and training seed,
+<layout>/ppo-bc.pt (seed 0) and <layout>/ppo-bc-seed<k>.pt, made by
 
     ahtbench train-reference --layouts <layout> --entries ppo-bc --budget <budget>
 
