@@ -118,3 +118,17 @@ def test_converged_self_play_agents_meet_their_threshold_or_are_reported_as_miss
                 f"{SELF_PLAY_THRESHOLDS[layout]}: report it between the self-play-misses markers "
                 "in docs/reference-entries.md"
             )
+
+
+def test_the_bundled_board_has_every_entrys_train_fit_on_every_layout():
+    from ahtbench import leaderboard as lb
+
+    fit = lb.load_results([partners.REPO_ROOT / "leaderboard" / "results.sqlite"]).train_fit
+    missing = [
+        f"{key} seed {k} on {layout}"
+        for layout in LAYOUTS
+        for key in ENTRIES
+        for k in TRAINING_SEEDS
+        if not fit.get((key, k, layout))
+    ]
+    assert missing == []
