@@ -5,12 +5,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-from pathlib import Path
 
 from rich.console import Console
 
 from ahtbench.commands import output
-from ahtbench.errors import UserError
 from ahtbench.evaluate.config import DEFAULT_DB
 from ahtbench.store.maintenance import StoreReport, backup, check
 
@@ -113,17 +111,11 @@ def run_backup(args: argparse.Namespace) -> int:
 def run_prune(args: argparse.Namespace) -> int:
     from ahtbench.leaderboard.prune import prune
 
-    if not Path(args.db).is_file():
-        raise UserError(f"results file {args.db} does not exist; pass another --db")
     report = prune(args.db, dry_run=args.dry_run)
     out = output.report_console(args.json)
-    for line in report.submissions:
-        out.print(
-            f"{'would delete' if report.dry_run else 'deleted'} submission {line}",
-            highlight=False,
-            markup=False,
-        )
     verb = "would delete" if report.dry_run else "deleted"
+    for line in report.submissions:
+        out.print(f"{verb} submission {line}", highlight=False, markup=False)
     size = (
         ""
         if report.dry_run or not report.submissions

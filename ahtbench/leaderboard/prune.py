@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ahtbench.evaluate.train_fit import TRAIN_FIT_KIND
-from ahtbench.store import Store
+from ahtbench.store import Store, StoreError
 from ahtbench.store.claims import Claimant, claimed_submissions
 from ahtbench.store.connection import busy_timeout_s, retry_busy
 from ahtbench.web.records import HUMAN_CATEGORIES
@@ -77,7 +77,9 @@ def prune(path: str | Path, dry_run: bool = False) -> PruneReport:
         StoreError: the file is missing, damaged, or locked past the timeout.
     """
     path = Path(path)
-    size_before = path.stat().st_size if path.exists() else 0
+    if not path.is_file():  # a writable Store would create it
+        raise StoreError(f"results file {path} does not exist; pass another --db")
+    size_before = path.stat().st_size
     with Store(path, readonly=dry_run) as store:
         if dry_run:
             with store.snapshot():
