@@ -520,9 +520,13 @@ def test_a_worker_node_that_dies_mid_evaluation_leaves_the_same_numbers(
     loopback, local_results, tmp_path
 ):
     """Runs last: it takes the second node away."""
+    from tests.fixtures.ray_partners import BARRIER
+
     worker_node = loopback.worker.node_id
     for marker in loopback.markers.iterdir():
         marker.unlink()
+    # Without it, a slow start of the worker node's Ray worker lets the head's play both layouts.
+    (loopback.markers / BARRIER).touch()
     killed = threading.Event()
 
     def kill_worker_node_once_it_plays() -> None:
@@ -537,10 +541,14 @@ def test_a_worker_node_that_dies_mid_evaluation_leaves_the_same_numbers(
     killer = threading.Thread(target=kill_worker_node_once_it_plays, daemon=True)
     killer.start()
     db = tmp_path / "ray.sqlite"
-    evaluate(
-        _config(_submission(tmp_path), db, TWO_LAYOUTS, loopback.ray),
-        references=CHEAP_REFERENCES,
-    )
+    try:
+        evaluate(
+            _config(_submission(tmp_path), db, TWO_LAYOUTS, loopback.ray),
+            references=CHEAP_REFERENCES,
+        )
+    finally:
+        (loopback.markers / BARRIER).unlink()
     killer.join(5)
-    assert killed.is_set(), "the worker node played a layout and was killed"
+    played_on = sorted(m.name for m in loopback.markers.iterdir())
+    assert killed.is_set(), f"the worker node {worker_node} played a layout: {played_on}"
     assert _episodes(db) == [e for e in local_results if e[2] in TWO_LAYOUTS]
