@@ -144,6 +144,27 @@ def _check_boards(grid_file, db, capsys):
     assert "on its own" in capsys.readouterr().err
 
 
+def test_a_submission_that_cannot_play_a_kitchen_fails_before_its_partners_train(
+    cache, grid_file, tmp_path, capsys, monkeypatch
+):
+    agent = tmp_path / "classic_only.py"
+    agent.write_text(
+        "from ahtbench.agent import IdleAgent\n"
+        "def make_agent(layout):\n"
+        "    raise FileNotFoundError(f'no checkpoint for {layout}')\n"
+    )
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("partners trained for a submission that cannot play the kitchen")
+
+    monkeypatch.setattr(kitchen_partners, "train_self_play_partners", no_training)
+    args = ["evaluate", str(agent), "--layouts", str(grid_file), "--isolation", "none"]
+    assert main([*args, "--db", str(tmp_path / "r.sqlite")]) == 2
+    err = capsys.readouterr().err
+    assert "raised FileNotFoundError: no checkpoint for my_kitchen_" in err
+    assert "Traceback" not in err and "training" not in err
+
+
 def test_evaluate_no_train_leaves_the_self_play_partners_out(cache, grid_file, tmp_path, capsys):
     assert _evaluate(grid_file, tmp_path / "r.sqlite", "--no-train", "--partners", "[ir]*") == 0
     summary = json.loads((tmp_path / "r.json").read_text())

@@ -133,27 +133,11 @@ def evaluate(
     if warning:
         progress.warn(warning)
     config = replace(config, isolation=isolation)
-    own_set = partner_set is None and config.registry == DEFAULT_PARTNERS_MODULE
-    if own_set and kitchens.is_custom(layouts[0]):  # a custom kitchen: the set built for it
-        kitchen = layouts[0]
-        partner_set = PartnerSet(
-            kitchen_partners.prepare(
-                kitchen,
-                config.partner_budget,
-                train=not config.no_train,
-                say=progress.say,
-                progress=lambda row: progress.note(
-                    f"training self-play partners: {row['env_steps']:,} env steps"
-                ),
-            )
-        )
-    partner_set = partner_set or PartnerSet(config.registry)
-    specs = partner_set.held_out(layouts, config.partners)
-    pairs = [
-        Pair(s.id, str(s.category), s.layout, config.episodes, game_seed(config.seed, s.layout))
-        for s in specs
-    ]
-
+    custom = partner_set is None and config.registry == DEFAULT_PARTNERS_MODULE
+    custom = custom and kitchens.is_custom(layouts[0])  # then its own set, built for it
+    if not custom:  # a bad --partners glob is refused before the sandbox starts
+        partner_set = partner_set or PartnerSet(config.registry)
+        specs = partner_set.held_out(layouts, config.partners)
     players = _Players()
     try:
         progress.note(f"loading {submission.describe()}")
@@ -163,6 +147,26 @@ def evaluate(
         players.sandbox = sandbox
         unenforced = tuple(sandbox.unenforced)  # said in the isolation line and the summary
         sandbox.prefetch(*layouts)  # the submission loads while the partners are checked
+        if custom:
+            kitchen = layouts[0]
+            # a submission that cannot play the kitchen fails before minutes of partner training
+            sandbox.load(kitchen)
+            partner_set = PartnerSet(
+                kitchen_partners.prepare(
+                    kitchen,
+                    config.partner_budget,
+                    train=not config.no_train,
+                    say=progress.say,
+                    progress=lambda row: progress.note(
+                        f"training self-play partners: {row['env_steps']:,} env steps"
+                    ),
+                )
+            )
+            specs = partner_set.held_out(layouts, config.partners)
+        pairs = [
+            Pair(s.id, str(s.category), s.layout, config.episodes, game_seed(config.seed, s.layout))
+            for s in specs
+        ]
         for spec in specs:  # a partner that cannot be built (a missing asset) fails before any run
             partner_set.build(spec.id)
         for layout in layouts:
