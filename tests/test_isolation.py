@@ -517,11 +517,26 @@ def test_evaluate_takes_allow_path_for_declared_files_outside_the_folder(tmp_pat
     assert (refused[0], allowed[0]) == (2, 0), (refused[2], allowed[2])
 
 
-@pytest.mark.parametrize("flag", ["--proc-limit", "--disk-limit"])
+@pytest.mark.parametrize("flag", ["--proc-limit", "--disk-limit", "--memory-limit"])
 def test_a_limit_too_small_to_start_a_sandbox_is_a_one_line_error(tmp_path, flag):
     agent = str(REPO / "agents" / "examples" / "random_agent.py")
     code, _, err = _evaluate([agent, "--db", str(tmp_path / "r.sqlite"), *EVAL_ARGS, flag, "0"])
     assert (code, len(err.strip().splitlines()), flag in err) == (2, 1, True), err
+
+
+@pytest.mark.parametrize("command", ["evaluate", "play"])
+def test_a_memory_limit_too_small_for_the_submissions_imports_names_the_limit(
+    tmp_path, capsys, command
+):
+    agent = str(REPO / "agents" / "examples" / "random_agent.py")
+    if command == "evaluate":
+        argv = [agent, "--db", str(tmp_path / "r.sqlite"), *EVAL_ARGS]
+    else:
+        argv = ["--agents", f"{agent},random"]
+    # numpy's extension modules no longer fit: the loader's mmap is refused
+    assert cli.main([command, *argv, "--memory-limit", "80"]) == 2
+    err = capsys.readouterr().err
+    assert (len(err.strip().splitlines()), "the --memory-limit" in err) == (1, True), err
 
 
 def test_the_isolation_line_says_which_limits_the_level_cannot_hold(tmp_path, monkeypatch):

@@ -181,8 +181,9 @@ CASES = {
     ),
     "memory-bomb": (
         _agent("hoard = [bytearray(1 << 26) for _ in range(1000)]"),
-        ["--memory-mb", "1024"],
-        r"act\(\) raised MemoryError: out of memory \(the sandbox allows 1024 MiB",
+        ["--memory-limit", "1024"],
+        r"act\(\) raised MemoryError: out of memory \(the sandbox allows 1024 MiB of address "
+        r"space: the --memory-limit\)",
     ),
     "nonexistent-file": (lambda tmp: tmp / "missing.py", [], r"missing\.py does not exist"),
     "directory": (lambda tmp: tmp, [], r"is a directory; pass the agent \.py file"),

@@ -8,7 +8,8 @@ is the one ``--agent-seed`` of the commands that play several players (`evaluate
 `EvalConfig`, with the same help).
 
 One set of sandbox limits for every command that runs a submission (`add_sandbox_options`):
-``--disk-limit``, ``--proc-limit`` and ``--allow-path`` mean the same in evaluate, play and serve.
+``--memory-limit``, ``--disk-limit``, ``--proc-limit`` and ``--allow-path`` mean the same in
+evaluate, play and serve.
 """
 
 from __future__ import annotations
@@ -78,10 +79,22 @@ def add_allow_path_option(parser: argparse.ArgumentParser | argparse._ArgumentGr
 
 
 def add_sandbox_options(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
-    """``--disk-limit``, ``--proc-limit`` and ``--allow-path``, as `ahtbench evaluate` has them;
-    `sandbox_limits` reads them back."""
-    from ahtbench.sandbox.limits import DISK_LIMIT_HELP, PROC_LIMIT_HELP, Limits
+    """``--memory-limit``, ``--disk-limit``, ``--proc-limit`` and ``--allow-path``, as `ahtbench
+    evaluate` has them; `sandbox_limits` reads them back."""
+    from ahtbench.sandbox.limits import (
+        DISK_LIMIT_HELP,
+        MEMORY_LIMIT_HELP,
+        PROC_LIMIT_HELP,
+        Limits,
+    )
 
+    parser.add_argument(
+        "--memory-limit",
+        type=int,
+        default=Limits.memory_mb,
+        metavar="MIB",
+        help=f"{MEMORY_LIMIT_HELP} (default: {Limits.memory_mb})",
+    )
     parser.add_argument(
         "--disk-limit",
         type=int,
@@ -102,6 +115,7 @@ def add_sandbox_options(parser: argparse.ArgumentParser | argparse._ArgumentGrou
 def sandbox_limits(args: argparse.Namespace) -> dict:
     """The `Limits` fields that `add_sandbox_options` set, as keyword arguments."""
     return {
+        "memory_mb": args.memory_limit,
         "disk_mb": args.disk_limit,
         "max_processes": args.proc_limit,
         "allowed_paths": tuple(args.allow_path),

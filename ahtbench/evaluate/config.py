@@ -6,7 +6,12 @@ import os
 from dataclasses import dataclass, field
 
 from ahtbench.sandbox import Limits
-from ahtbench.sandbox.limits import ALLOW_PATH_HELP, DISK_LIMIT_HELP, PROC_LIMIT_HELP
+from ahtbench.sandbox.limits import (
+    ALLOW_PATH_HELP,
+    DISK_LIMIT_HELP,
+    MEMORY_LIMIT_HELP,
+    PROC_LIMIT_HELP,
+)
 from ahtbench.stats import CI_METHODS, CI_PARTNERS
 from ahtbench.submission import AGENT_SEED_HELP
 from ahtbench.train.entries import BUDGETS
@@ -164,9 +169,8 @@ class EvalConfig:
             "help": "seconds all of the submission's calls may take together",
         },
     )
-    memory_mb: int = field(
-        default=Limits.memory_mb,
-        metadata={"metavar": "MIB", "help": "address-space limit of the submission process in MiB"},
+    memory_limit: int = field(
+        default=Limits.memory_mb, metadata={"metavar": "MIB", "help": MEMORY_LIMIT_HELP}
     )
     disk_limit: int = field(
         default=Limits.disk_mb, metadata={"metavar": "MIB", "help": DISK_LIMIT_HELP}
@@ -193,7 +197,7 @@ class EvalConfig:
             load_s=self.load_timeout,
             call_s=self.call_timeout,
             total_s=self.time_budget,
-            memory_mb=self.memory_mb,
+            memory_mb=self.memory_limit,
             disk_mb=self.disk_limit,
             max_processes=self.proc_limit,
             isolation=self.isolation,

@@ -86,7 +86,16 @@ def _describe(err: BaseException, path: Path, config: dict) -> str:
     where = f" ({Path(frame.filename).name}:{frame.lineno})" if frame else ""
     text = str(err) or "(no message)"
     if isinstance(err, MemoryError):
-        text = f"out of memory (the sandbox allows {config['memory_mb']} MiB of address space)"
+        text = (
+            f"out of memory (the sandbox allows {config['memory_mb']} MiB of address space: "
+            "the --memory-limit)"
+        )
+    elif isinstance(err, ImportError) and "failed to map segment" in text:
+        # the dynamic loader's words for an mmap refused by RLIMIT_AS
+        text = (
+            f"{text} (out of address space? the sandbox allows {config['memory_mb']} MiB: "
+            "the --memory-limit)"
+        )
     elif isinstance(err, OSError) and err.errno == errno.ENOSPC:
         text = (
             f"{text} (its /tmp, $HOME and working directory hold {config['disk_mb']} MiB "

@@ -9,9 +9,12 @@ from ahtbench.errors import UserError
 
 # bwrap, its init and the sandbox's own process count too, and Python starts a thread or two
 MIN_PROCESSES = 8
+# the sandbox's own Python with numpy maps about this much before the submission's first line
+MIN_MEMORY_MB = 64
 
 # One wording for the options that every command running a submission offers (evaluate, play,
 # serve); `ahtbench.commands.options.add_sandbox_options` and `EvalConfig` both use it.
+MEMORY_LIMIT_HELP = "MiB of address space the submission process may use (RLIMIT_AS)"
 DISK_LIMIT_HELP = (
     "MiB that the submission's private /tmp, $HOME and working directory hold together "
     "(a size-limited tmpfs under bwrap; at the process level only each file's size is capped)"
@@ -56,6 +59,11 @@ class Limits:
     allowed_paths: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        if self.memory_mb < MIN_MEMORY_MB:
+            raise UserError(
+                f"--memory-limit must be at least {MIN_MEMORY_MB} MiB (the sandbox's own Python "
+                f"needs it), got {self.memory_mb}"
+            )
         if self.disk_mb < 1:
             raise UserError(f"--disk-limit must be at least 1 MiB, got {self.disk_mb}")
         if self.max_processes < MIN_PROCESSES:
