@@ -517,10 +517,15 @@ def test_evaluate_takes_allow_path_for_declared_files_outside_the_folder(tmp_pat
     assert (refused[0], allowed[0]) == (2, 0), (refused[2], allowed[2])
 
 
-@pytest.mark.parametrize("flag", ["--proc-limit", "--disk-limit", "--memory-limit"])
-def test_a_limit_too_small_to_start_a_sandbox_is_a_one_line_error(tmp_path, flag):
+TIME_FLAGS = ["--load-timeout", "--call-timeout", "--time-budget"]
+SIZE_LIMITS = [("--proc-limit", "0"), ("--disk-limit", "0"), ("--memory-limit", "0")]
+TIME_LIMITS = [(flag, value) for flag in TIME_FLAGS for value in ("0", "-1", "nan")]
+
+
+@pytest.mark.parametrize(("flag", "value"), [*SIZE_LIMITS, *TIME_LIMITS])
+def test_a_limit_that_lets_nothing_run_is_a_one_line_error(tmp_path, flag, value):
     agent = str(REPO / "agents" / "examples" / "random_agent.py")
-    code, _, err = _evaluate([agent, "--db", str(tmp_path / "r.sqlite"), *EVAL_ARGS, flag, "0"])
+    code, _, err = _evaluate([agent, "--db", str(tmp_path / "r.sqlite"), *EVAL_ARGS, flag, value])
     assert (code, len(err.strip().splitlines()), flag in err) == (2, 1, True), err
 
 

@@ -3,6 +3,7 @@ it sees."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from ahtbench.errors import UserError
@@ -59,6 +60,13 @@ class Limits:
     allowed_paths: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        for option, seconds in (
+            ("--load-timeout", self.load_s),
+            ("--call-timeout", self.call_s),
+            ("--time-budget", self.total_s),
+        ):
+            if not 0 < seconds < math.inf:  # also refuses nan
+                raise UserError(f"{option} must be a positive number of seconds, got {seconds}")
         if self.memory_mb < MIN_MEMORY_MB:
             raise UserError(
                 f"--memory-limit must be at least {MIN_MEMORY_MB} MiB (the sandbox's own Python "
