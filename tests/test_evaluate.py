@@ -177,6 +177,31 @@ def test_layout_batch_gives_every_pair_the_games_of_play_pair():
     assert sum(o.returns.sum() for o in batch.pairs) > 0  # the games are not all empty
 
 
+@pytest.mark.parametrize("isolation", ["none", "process"])
+def test_a_sandboxed_submission_sees_the_observations_a_plain_agent_sees(tmp_path, isolation):
+    """A sandbox's batch is written where its submission reads it (`obs_buffer`), not copied."""
+    from ahtbench import partners as registry
+    from ahtbench.sandbox import Limits, Sandbox
+    from ahtbench.submission import inspect_submission
+
+    path = tmp_path / "obs_hash.py"
+    path.write_text(OBS_HASH_AGENT_FILE)
+    seed, n = game_seed(0, "coordination_ring"), 3
+    ids = [p.replace("cramped_room", "coordination_ring") for p in BATCH_PARTNERS]
+    seeds = [partner_seed(seed, p) for p in ids]
+
+    def play(agent):
+        partners = [registry.build(p) for p in ids]
+        return play_layout(agent, partners, "coordination_ring", n, seed, seeds).pairs
+
+    with Sandbox(inspect_submission(str(path)), Limits(isolation=isolation)) as sandbox:
+        sandboxed = play(sandbox.agent("coordination_ring"))
+    plain = play(ObsHashAgent())
+    for got, want in zip(sandboxed, plain, strict=True):
+        for name in ("returns", "shaped", "partner_shaped"):
+            assert np.array_equal(getattr(got, name), getattr(want, name)), name
+
+
 def test_layout_batch_gives_each_partner_its_own_observation_buffer():
     from ahtbench.agent import RandomAgent
 
@@ -275,6 +300,31 @@ def test_two_workers_give_the_same_episodes_as_one(basic, partners):
     two = replace(basic["config"], db=str(basic["base"] / "two.sqlite"), json=None, workers=2)
     _run(two, partners)
     assert _episodes(two.db).equals(_episodes(basic["config"].db))
+
+
+def test_workers_started_while_the_submission_loads_give_the_episodes_of_one(
+    tmp_path, partners, monkeypatch
+):
+    from ahtbench.evaluate import run as evaluate_run
+
+    started = []
+
+    class Recorded(evaluate_run.WarmPool):
+        def __init__(self, *args):
+            started.append(args[2])  # the layouts it warms up
+            super().__init__(*args)
+
+    monkeypatch.setattr(evaluate_run, "WarmPool", Recorded)
+    both = ("cramped_room", "coordination_ring")
+    one = _config(tmp_path, name="one.sqlite", layouts=both, workers=1)
+    two = replace(one, db=str(tmp_path / "two.sqlite"), workers=2)
+    _run(one, partners)
+    assert started == []
+    _run(two, partners)
+    assert started == [sorted(both)]
+    assert _episodes(two.db).equals(_episodes(one.db))
+    _run(two, partners)  # every run stored: no worker is worth starting
+    assert started == [sorted(both)]
 
 
 def _reference_tasks_on_both_fake_layouts(partners):

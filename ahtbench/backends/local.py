@@ -66,8 +66,10 @@ class LocalBackend:
     def share(self, value: Any) -> Any:
         return value
 
-    def close(self) -> None:
-        self._pool.shutdown(wait=True, cancel_futures=True)
+    def close(self, wait: bool = True) -> None:
+        """Stop the workers; `wait=False` returns at once (a worker still busy ends when its
+        call does, or with this process)."""
+        self._pool.shutdown(wait=wait, cancel_futures=True)
 
     def __enter__(self) -> LocalBackend:
         return self

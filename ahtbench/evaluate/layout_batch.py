@@ -27,7 +27,7 @@ from ahtbench.evaluate.pairs import PairOutcome
 from ahtbench.overcooked import engine
 from ahtbench.overcooked.engine import HORIZON
 from ahtbench.overcooked.layouts import get_layout
-from ahtbench.overcooked.observe import observe
+from ahtbench.overcooked.observe import cell_codes, encoding_table, observation_shape
 from ahtbench.rollout import validate_actions
 from ahtbench.store import now
 
@@ -121,29 +121,44 @@ def play_layout(
     t2 = time.perf_counter()
     split.submission += t1 - t
     split.partners += t2 - t1
-    obs = observe(state)
-    split.engine += time.perf_counter() - t2
-    mine = np.empty_like(obs[0])
-    # A partner's batch: its seat-1 games (the agent in seat 0), then its seat-0 games. Each
-    # partner has its own buffer, as when played alone (one that keeps a reference to its
-    # observations never sees another partner's).
-    theirs_all = np.empty((k, 2 * n, *obs.shape[2:]), obs.dtype)
+    # Observations are one table lookup per cell code (`observe`); each is made once, where it
+    # is read: the agent's straight into the batch its sandbox reads (no copy), and a partner's
+    # batch (its seat-1 games, the agent in seat 0, then its seat-0 games) into its own buffer,
+    # as when played alone (one that keeps a reference to its observations never sees
+    # another partner's).
+    table = encoding_table()
+    n_cells = get_layout(layout).n_cells
+    direct = hasattr(agent, "obs_buffer")
+    overlap = hasattr(agent, "send_act")
+    mine = (
+        agent.obs_buffer()
+        if direct
+        else np.empty((b, *observation_shape(get_layout(layout))), np.uint8)
+    )
+    mine_cells = mine.reshape(b, n_cells, -1)
+    theirs_all = np.empty((k, 2 * n, *mine.shape[1:]), np.uint8)
+    theirs_cells = theirs_all.reshape(k, 2 * n, n_cells, -1)
+    # rows of the (2 * B, H * W) codes of both seats that partner j reads, in its batch order
+    partner_rows = np.concatenate([b + slots[:, 0], slots[:, 1]], axis=1)
+    partner_codes = np.empty((k, 2 * n, n_cells), np.int64)
     flat_slots = slots.reshape(k, 2 * n)
     joint = np.empty((b, 2), np.int64)
     returns, shaped = np.zeros(b), np.zeros((b, 2))
-    overlap = hasattr(agent, "send_act")
+    codes = cell_codes(state)
+    split.engine += time.perf_counter() - t2
     for _ in range(HORIZON):
         t = time.perf_counter()
-        if overlap:
-            agent.send_act(obs[0, :half], obs[1, half:])
-        else:
-            mine[:half], mine[half:] = obs[0, :half], obs[1, half:]
+        np.take(table, codes[0, :half], axis=0, out=mine_cells[:half], mode="clip")
+        np.take(table, codes[1, half:], axis=0, out=mine_cells[half:], mode="clip")
+        if direct:
+            agent.send_act()
+        elif overlap:
+            agent.send_act(mine)
         t1 = time.perf_counter()
+        np.take(codes.reshape(2 * b, n_cells), partner_rows, axis=0, out=partner_codes)
+        np.take(table, partner_codes, axis=0, out=theirs_cells, mode="clip")
         for j, partner in enumerate(partners):
-            theirs = theirs_all[j]
-            np.take(obs[1], slots[j, 0], axis=0, out=theirs[:n], mode="clip")
-            np.take(obs[0], slots[j, 1], axis=0, out=theirs[n:], mode="clip")
-            p = validate_actions(partner.act(theirs), 2 * n, "partner")
+            p = validate_actions(partner.act(theirs_all[j]), 2 * n, "partner")
             joint[slots[j, 0], 1] = p[:n]
             joint[slots[j, 1], 0] = p[n:]
         t2 = time.perf_counter()
@@ -153,7 +168,7 @@ def play_layout(
         state, reward, step_shaped, _ = engine.step(state, joint)
         returns += reward
         shaped += step_shaped
-        observe(state, out=obs)
+        codes = cell_codes(state)
         split.submission += (t1 - t) + (t3 - t2)
         split.partners += t2 - t1
         split.engine += time.perf_counter() - t3

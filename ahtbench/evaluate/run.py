@@ -36,6 +36,7 @@ from ahtbench.evaluate.shipped import import_shipped
 from ahtbench.evaluate.summary import summarize
 from ahtbench.evaluate.workers import (
     Task,
+    WarmPool,
     _Players,
     longest_first,
     play_tasks,
@@ -47,7 +48,7 @@ from ahtbench.kitchens import registry as kitchens
 from ahtbench.overcooked.layouts import LAYOUTS
 from ahtbench.sandbox import Limits, Sandbox
 from ahtbench.sandbox.isolation import resolve as resolve_isolation
-from ahtbench.store import Store, SubmissionRecord, now
+from ahtbench.store import Store, StoreError, SubmissionRecord, now
 from ahtbench.submission import Submission, SubmissionError, inspect_submission
 
 
@@ -139,6 +140,7 @@ def evaluate(
         partner_set = partner_set or PartnerSet(config.registry)
         specs = partner_set.held_out(layouts, config.partners)
     players = _Players()
+    warm: WarmPool | None = None
     try:
         progress.note(f"loading {submission.describe()}")
         # Load every layout up front: a broken submission fails before any run, and the files
@@ -167,6 +169,18 @@ def evaluate(
             Pair(s.id, str(s.category), s.layout, config.episodes, game_seed(config.seed, s.layout))
             for s in specs
         ]
+        planned = config.workers or default_workers(len(layouts))
+        if backend.is_local and planned > 1:
+            likely_todo = _likely_todo(config, submission, partner_set.version, pairs)
+            if len({p.layout for p in likely_todo}) > 1:  # else this process plays alone
+                warm = WarmPool(
+                    planned - 1,
+                    submission,
+                    sorted({p.layout for p in likely_todo}),
+                    config.limits,
+                    partner_set.module_name,
+                    [p.partner_id for p in likely_todo],
+                )
         for spec in specs:  # a partner that cannot be built (a missing asset) fails before any run
             partner_set.build(spec.id)
         for layout in layouts:
@@ -199,7 +213,7 @@ def evaluate(
             # Reference pairs go first: concurrent evaluations of this file wait for them.
             shared = SharedReferences(store, partner_set.version, progress.note)
             tasks = shared.claim(_reference_tasks(store, partner_set, specs, references)) + tasks
-            workers = config.workers or default_workers(len(tasks))
+            workers = planned if warm else config.workers or default_workers(len(tasks))
             if not backend.is_local:  # locally this process plays too (`play_tasks`)
                 players.close()
             progress.start(sum(t.runs for t in tasks))
@@ -216,6 +230,7 @@ def evaluate(
                     progress,
                     backend,
                     files,
+                    warm,
                 )
 
             split = run(tasks)
@@ -231,6 +246,8 @@ def evaluate(
             summary["isolation"] = config.isolation
             summary["unenforced_limits"] = list(unenforced)
     finally:
+        if warm is not None:
+            warm.close()
         players.close()
     evaluation = Evaluation(
         config,
@@ -252,6 +269,27 @@ def evaluate(
     return evaluation
 
 
+def _likely_todo(
+    config: EvalConfig, submission: Submission, partner_set_version: str, pairs: list[Pair]
+) -> list[Pair]:
+    """The pairs a rerun of the same agent file will likely still play (all of them in a new
+    results file), guessed before the submission has loaded: only to decide whether worker
+    processes are worth starting early (`WarmPool`)."""
+    if not Path(config.db).is_file():
+        return pairs
+    try:
+        with Store(config.db, readonly=True) as store:
+            done = store.finished_before(
+                config.name or submission.default_name,
+                submission.sha256,
+                __version__,
+                partner_set_version,
+            )
+    except StoreError:  # the real open, later, says what is wrong
+        return pairs
+    return [p for p in pairs if not set(p.runs()) <= done]
+
+
 def _run_tasks(
     store: Store,
     tasks: list[Task],
@@ -263,6 +301,7 @@ def _run_tasks(
     progress: Progress,
     backend: BackendChoice = LOCAL,
     files: FileBundle | None = None,
+    warm: WarmPool | None = None,
 ) -> TimeSplit:
     """Play the tasks, committing each layout's runs in one transaction as its batch finishes.
 
@@ -272,7 +311,7 @@ def _run_tasks(
     ids: dict[str, int] = {}
     total_agent_s = 0.0
     split = TimeSplit()
-    for task, outcome in play_tasks(tasks, workers, players, backend, files):
+    for task, outcome in play_tasks(tasks, workers, players, backend, files, warm):
         if isinstance(task.agent, Reference):
             if task.agent.name not in ids:
                 ids[task.agent.name] = store.submission_id(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, replace
@@ -162,6 +163,57 @@ def _worker_started() -> None:
     """Returns as soon as a worker process is up (its initializer has run)."""
 
 
+def _worker_warm(
+    submission: Submission,
+    layouts: Sequence[str],
+    limits: Limits,
+    partners_module: str,
+    partner_ids: Sequence[str],
+) -> None:
+    """Start the worker's sandbox loading `layouts` and build the partners, so that its first
+    task finds them ready. A failure is left for a task to meet: the evaluator's own loading
+    reports it first."""
+    players = _WORKER_PLAYERS
+    try:
+        if players.sandbox is None:
+            players.sandbox = Sandbox(submission, limits)
+            players.sandbox.prefetch(*layouts)
+        for partner_id in partner_ids:
+            players.partner(partners_module, partner_id)
+    except Exception:  # noqa: BLE001 (see above)
+        pass
+
+
+class WarmPool:
+    """Local worker processes started before the evaluator knows its tasks.
+
+    Each worker loads the submission in its own sandbox (a fresh process imports torch, often
+    seconds) and builds the partners while this process loads its own: without it, that load
+    leaves a core idle at the start of every evaluation, and each worker pays its own start-up
+    later, beside this process's play. `play_tasks` gives it tasks once every worker is warm.
+    """
+
+    def __init__(
+        self,
+        workers: int,
+        submission: Submission,
+        layouts: Sequence[str],
+        limits: Limits,
+        partners_module: str,
+        partner_ids: Sequence[str],
+    ) -> None:
+        from ahtbench.backends.local import LocalBackend
+
+        self.backend = LocalBackend(workers, _worker_init)
+        args = (submission, tuple(layouts), limits, partners_module, tuple(partner_ids))
+        self.ready = [self.backend.submit(_worker_warm, *args) for _ in range(workers)]
+
+    def close(self) -> None:
+        """Stop the workers without waiting for a warm-up nobody needs (they end on their own,
+        and with this process at the latest)."""
+        self.backend.close(wait=all(f.done() for f in self.ready))
+
+
 def submission_files(submission: Submission, inputs: Iterable[str] = ()) -> list[str]:
     """The files a worker needs to play `submission`: the file itself (with a checkpoint's
     manifest) and the files it opened while loading (`Sandbox.inputs`)."""
@@ -177,6 +229,7 @@ def play_tasks(
     players: _Players | None = None,
     backend: BackendChoice = LOCAL,
     files: FileBundle | None = None,
+    warm: WarmPool | None = None,
 ) -> Iterator[tuple[Task, LayoutOutcome | SubmissionError]]:
     """Play tasks, yielding (task, outcome) as each finishes; a SubmissionError is yielded in
     place of an outcome, after which no new task starts (those already running still finish).
@@ -187,6 +240,8 @@ def play_tasks(
         backend: where tasks run (`ahtbench.backends`); each task is one unit of work.
         files: what a remote worker needs to play the submission (a bundle of its
             `submission_files`), shipped through the backend's object store.
+        warm: local workers started ahead (with `players`); they play in place of `workers`
+            and stay open for the caller's next call.
     """
     if workers <= 1 and backend.is_local:
         own = players is None
@@ -209,30 +264,38 @@ def play_tasks(
     # Locally, this process is one of the workers: its sandbox is started and has loaded every
     # layout already, which saves one worker's start-up (a process, a sandbox, its imports).
     here = players is not None and backend.is_local
-    with (
-        open_backend(backend, workers - 1 if here else workers, _worker_init) as pool,
-        ThreadPoolExecutor(1) as this_process,
-    ):
+    with contextlib.ExitStack() as stack:
+        if warm is not None:
+            pool, started = warm.backend, warm.ready
+        else:
+            pool = stack.enter_context(
+                open_backend(backend, workers - 1 if here else workers, _worker_init)
+            )
+            started = [pool.submit(_worker_started)] if here else []
+        this_process = stack.enter_context(ThreadPoolExecutor(1))
         shipped = pool.share(files) if pool.remote and files is not None else None
         queue = list(reversed(tasks))
         running = {}
         playing_here = None
-        # The pool gets tasks once a worker has started: until then this process plays them,
-        # so that a small evaluation never waits for a worker's start-up.
-        started = pool.submit(_worker_started) if here else None
+        # The pool gets tasks once its workers have started (or warmed up): until then this
+        # process plays them, so that a small evaluation never waits for a worker's start-up.
+        # A local worker takes its next task when it is free (handing one over takes
+        # milliseconds), so the last tasks go to whoever is free first; a remote one keeps a
+        # second in hand to hide the cluster's latency.
+        in_flight = pool.slots * (2 if pool.remote else 1) + here
         failed = False
         while queue or running:
             if here and playing_here is None and queue and not failed:
                 task = queue.pop()
                 playing_here = this_process.submit(players.play, task)
                 running[playing_here] = task
-            pool_ready = started is None or started.done()
-            while pool_ready and queue and not failed and len(running) < 2 * pool.slots + here:
+            pool_ready = all(f.done() for f in started)
+            while pool_ready and queue and not failed and len(running) < in_flight:
                 task = queue.pop()
                 running[pool.submit(_worker_play, task, shipped)] = task
             if not running:
                 break
-            waiting = [*running, *([started] if not pool_ready else [])]
+            waiting = [*running, *([] if pool_ready else started)]
             done, _ = wait(waiting, return_when=FIRST_COMPLETED)
             for future in sorted(
                 (f for f in done if f in running), key=lambda f: tasks.index(running[f])

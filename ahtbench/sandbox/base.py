@@ -20,6 +20,12 @@ class SandboxBase:
         self.send_act(obs)
         return self.receive_act()
 
+    def obs_buffer(self) -> np.ndarray:
+        """The batch the submission reads on `send_act()` without arguments, to write the
+        observations into where they are made (it saves copying them); valid until the next
+        `reset`."""
+        raise NotImplementedError
+
     def agent(self, layout: str) -> SandboxAgent:
         """The submission's agent for `layout`, as an `Agent`."""
         return SandboxAgent(self, layout)
@@ -49,6 +55,10 @@ class SandboxAgent:
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         return self.sandbox.act(obs)
+
+    def obs_buffer(self) -> np.ndarray:
+        """The (B, H, W, 26) uint8 batch the next `send_act()` without arguments hands over."""
+        return self.sandbox.obs_buffer()
 
     def send_act(self, *parts: np.ndarray) -> None:
         self.sandbox.send_act(*parts)

@@ -13,6 +13,8 @@ import numpy as np
 
 from ahtbench.errors import UserError
 from ahtbench.overcooked.engine import N_ACTIONS
+from ahtbench.overcooked.layouts import get_layout
+from ahtbench.overcooked.observe import observation_shape
 from ahtbench.rollout import InvalidActionError, validate_actions
 from ahtbench.sandbox import caps
 from ahtbench.sandbox.base import SandboxBase
@@ -81,11 +83,20 @@ class InProcessSandbox(SandboxBase):
         self.load(layout)
         self._agent = self._agents[layout]
         self._n_games = n_games
+        self._obs = np.empty((n_games, *observation_shape(get_layout(layout))), np.uint8)
         _seed_globals(seed)
         self._call("reset()", self._agent.reset, n_games, int(seed))
 
+    def obs_buffer(self) -> np.ndarray:
+        if self._obs is None:
+            raise RuntimeError("obs_buffer() before reset()")
+        return self._obs
+
     def send_act(self, *parts: np.ndarray) -> None:
-        obs = parts[0] if len(parts) == 1 else np.concatenate(parts)
+        if not parts:
+            obs = self._obs
+        else:
+            obs = parts[0] if len(parts) == 1 else np.concatenate(parts)
         result = self._call("act()", self._agent.act, obs)
         self._actions = self._call("act()", validate_actions, result, self._n_games, "act()")
 

@@ -78,6 +78,7 @@ class Sandbox(SandboxBase):
         self._closing = False
         self._n_games = 0
         self._shape: tuple[int, ...] = ()
+        self._obs: np.ndarray | None = None
         self._start()
 
     # -- process lifetime ------------------------------------------------------------------------
@@ -411,24 +412,32 @@ class Sandbox(SandboxBase):
 
         Args:
             parts: (B_i, H, W, 26) uint8 arrays whose concatenation is the (B, H, W, 26) batch
-                (passing parts saves a copy).
+                (passing parts saves a copy); none: the batch written into `obs_buffer()`.
         """
         if self._proc is None:
             raise SubmissionError(f"{self.submission.describe()}: the sandbox is closed")
         self._settle()
-        start = 0
-        for part in parts:
-            stop = start + len(part)
-            if part.shape[1:] != self._shape[1:] or stop > self._shape[0]:
-                raise ValueError(f"observations {part.shape} do not fit the batch {self._shape}")
-            np.copyto(self._obs[start:stop], part)
-            start = stop
-        if start != self._shape[0]:
-            raise ValueError(f"observations for {start} games; the batch has {self._shape[0]}")
+        if parts:
+            start = 0
+            for part in parts:
+                stop = start + len(part)
+                if part.shape[1:] != self._shape[1:] or stop > self._shape[0]:
+                    raise ValueError(
+                        f"observations {part.shape} do not fit the batch {self._shape}"
+                    )
+                np.copyto(self._obs[start:stop], part)
+                start = stop
+            if start != self._shape[0]:
+                raise ValueError(f"observations for {start} games; the batch has {self._shape[0]}")
         try:
             channel.write(self._send_fd, channel.ACT)
         except OSError:
             raise self._death("act()") from None
+
+    def obs_buffer(self) -> np.ndarray:
+        if self._obs is None:
+            raise RuntimeError("obs_buffer() before reset()")
+        return self._obs  # the shared memory the submission process reads
 
     def receive_act(self) -> np.ndarray:
         """(B,) int64 actions for the batch given to `send_act`."""

@@ -300,6 +300,20 @@ class Store:
             return cur.lastrowid
 
     @_guarded
+    def finished_before(
+        self, name: str, sha256: str, ahtbench_version: str, partner_set_version: str
+    ) -> set[RunKey]:
+        """The done runs of the newest submission of this name, agent file and versions: what
+        a rerun of it will likely skip, known before the submission has loaded (its
+        fingerprint also covers the files it opens while loading)."""
+        row = self.db.execute(
+            "SELECT max(id) FROM submissions WHERE name = ? AND sha256 = ? "
+            "AND ahtbench_version = ? AND partner_set_version = ?",
+            (name, sha256, ahtbench_version, partner_set_version),
+        ).fetchone()
+        return set() if row[0] is None else self.finished(row[0])
+
+    @_guarded
     def finished(self, submission_id: int) -> set[RunKey]:
         """The runs of a submission that are done (a rerun skips them)."""
         rows = self.db.execute(
