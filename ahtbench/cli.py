@@ -56,8 +56,9 @@ def main(argv: list[str] | None = None) -> int:
             f"[bold red]error:[/] {escape(str(err))}", highlight=False, soft_wrap=True
         )
         return 2
-    except KeyboardInterrupt:
-        console(stderr=True).print("[yellow]interrupted[/]")
+    except KeyboardInterrupt as err:  # a command may say what it kept
+        said = f"; {escape(str(err))}" if str(err) else ""
+        console(stderr=True).print(f"[yellow]interrupted[/]{said}", highlight=False, soft_wrap=True)
         return 130
 
 

@@ -582,6 +582,34 @@ def _finished_runs(db: Path, name: str = "random_agent") -> int:
         return 0
 
 
+def test_ctrl_c_says_how_many_runs_are_kept_in_one_line(tmp_path):
+    db = tmp_path / "r.sqlite"
+    script = (
+        "import functools, sys\n"
+        "from ahtbench import cli\n"
+        "from ahtbench.commands import evaluate as command\n"
+        "from ahtbench.evaluate import Reference\n"
+        f"refs = (Reference('reference:circling', '{FAKE}:CirclingAgent'),)\n"
+        "command.evaluate = functools.partial(command.evaluate, references=refs)\n"
+        f"sys.exit(cli.main(['evaluate', {str(EXAMPLES / 'random_agent.py')!r}, '--db', "
+        f"{str(db)!r}, '--registry', '{FAKE}', '--partners', '*', '--episodes', "
+        f"'{KILL_CONFIG['episodes']}', '--workers', '1']))\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script], cwd=REPO, stderr=subprocess.PIPE, text=True
+    )
+    deadline = time.monotonic() + 120
+    while _finished_runs(db) < 2:  # one layout stored, the others still to come
+        assert proc.poll() is None and time.monotonic() < deadline, "evaluation ended too soon"
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    err = proc.communicate(timeout=60)[1]
+    kept = _finished_runs(db)
+    line = err.strip().splitlines()[-1]
+    assert (proc.returncode, "Traceback" in err) == (130, False), err
+    assert line == f"interrupted; {kept} finished runs are kept in {db}, rerun to resume", err
+
+
 @pytest.fixture(scope="module")
 def killed_and_resumed(tmp_path_factory):
     base = tmp_path_factory.mktemp("kill9")

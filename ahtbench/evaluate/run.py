@@ -233,9 +233,15 @@ def evaluate(
                     warm,
                 )
 
-            split = run(tasks)
-            while more := shared.wait():  # reference pairs whose claimant died: ours now
-                split.add(run(more))
+            try:
+                split = run(tasks)
+                while more := shared.wait():  # reference pairs whose claimant died: ours now
+                    split.add(run(more))
+            except KeyboardInterrupt:
+                kept = len(store.finished(sub_id))
+                raise KeyboardInterrupt(
+                    f"{kept} finished runs are kept in {config.db}, rerun to resume"
+                ) from None
             summary = summarize(store, sub_id, pairs, partner_set.version, references, ci=config.ci)
             summary["seed"] = config.seed
             summary["notes"] = [
