@@ -94,6 +94,19 @@ def test_unreadable_layout_file_says_which(tmp_path):
         load_layout_file(tmp_path / "missing.txt")
 
 
+def test_a_binary_layout_file_is_refused_in_one_line(tmp_path):
+    path = tmp_path / "photo.txt"
+    path.write_bytes(bytes(range(128, 256)))
+    with pytest.raises(LayoutError, match="is not text: write one grid row per line"):
+        get_layout(str(path))
+
+
+@pytest.mark.parametrize("name", ["gone.txt", "gone.layout", "kitchens/gone"])
+def test_a_missing_layout_file_is_named_as_a_file(name):
+    with pytest.raises(LayoutError, match=f"layout file '{name}' does not exist"):
+        get_layout(name)
+
+
 def test_layouts_are_hashable_and_equal_by_content():
     assert parse_grid(GOOD, "a") == parse_grid(GOOD, "a")
     assert len({parse_grid(GOOD, "a"), parse_grid(GOOD, "a")}) == 1

@@ -186,13 +186,22 @@ def _check(rows: tuple[str, ...], name: str) -> None:
                 )
 
 
+# names that can only be meant as files (a layout name has neither)
+GRID_SUFFIXES = (".txt", ".layout", ".grid")
+
+
 def load_layout_file(path: str | Path) -> Layout:
     """Read a user layout: plain grid text, or an overcooked_ai ``.layout`` dict with "grid"."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as err:
         raise LayoutError(f"cannot read layout file {str(path)!r}: {err.strerror}") from None
+    except UnicodeDecodeError:
+        raise LayoutError(
+            f"layout file {str(path)!r} is not text: write one grid row per line (see "
+            "docs/kitchens.md)"
+        ) from None
     if text.lstrip().startswith("{"):
         try:
             spec = ast.literal_eval(text)
@@ -273,6 +282,8 @@ def get_layout(name_or_path: str | Layout) -> Layout:
     kitchen = registered_kitchen(name_or_path)
     if kitchen is not None:
         return kitchen
+    if Path(name_or_path).suffix in GRID_SUFFIXES or "/" in name_or_path:
+        raise LayoutError(f"layout file {name_or_path!r} does not exist")
     close = difflib.get_close_matches(name_or_path, [*LAYOUTS, *ALIASES], n=1)
     hint = f"did you mean {close[0]!r}? " if close else ""
     raise LayoutError(
