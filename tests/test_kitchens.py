@@ -24,6 +24,11 @@ UNPLAYABLE = {
         "no counter lets it pass",
     ),
     "no_serving_spot": ("XXPXX\nO1 2O\nX   X\nXDXXX\n", "serving spot"),
+    # playable but for its width: the chef's tables would be 25 x 25 x 4 cells cubed
+    "too_wide": (
+        "XXP" + "X" * 22 + "\nO1 2" + " " * 20 + "X\nX" + " " * 23 + "X\nXDXS" + "X" * 21 + "\n",
+        "at most 24 x 24",
+    ),
 }
 
 

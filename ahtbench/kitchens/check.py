@@ -30,6 +30,11 @@ STATIONS = (
 )
 
 
+# The largest kitchen side: the scripted partners plan on tables of (cells)^3 entries
+# (`ahtbench.scripted.tables`), 1.5 GB and about a minute per process at 24 x 24.
+MAX_SIDE = 24
+
+
 class KitchenError(LayoutError):
     """A grid that parses but cannot be played: a station out of reach, a walled-in start."""
 
@@ -126,6 +131,11 @@ def _where(layout: Layout, cell: int) -> str:
 def _problem(
     layout: Layout, regions: list[set[int]], touched: list[set[int]], can_pass: bool
 ) -> str | None:
+    if max(layout.height, layout.width) > MAX_SIDE:
+        return (
+            f"it is {layout.height} x {layout.width} cells; kitchens may be at most {MAX_SIDE} "
+            f"x {MAX_SIDE} (the scripted partners' path tables grow with the cube of the cells)"
+        )
     for seat, start in enumerate(layout.starts):
         if len(regions[seat]) == 1 and not (touched[seat] - set(layout.cells_of(Tile.COUNTER))):
             return (

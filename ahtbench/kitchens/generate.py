@@ -17,13 +17,13 @@ from __future__ import annotations
 import numpy as np
 
 from ahtbench.errors import UserError
-from ahtbench.kitchens.check import check
+from ahtbench.kitchens.check import MAX_SIDE, check
 from ahtbench.overcooked.layouts import TILE_TO_SYMBOL, Layout, LayoutError, Tile, parse_grid
 
 # Bump whenever a change of this module changes what a seed draws (2: the chef must cook alone
 # where a solo delivery exists).
 GENERATOR_VERSION = 2
-MIN_SIDE, MAX_SIDE = 4, 24
+MIN_SIDE = 4
 _MAX_DRAWS = 10_000
 _SPLIT_PROBABILITY = 1 / 3
 
