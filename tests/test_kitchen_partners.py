@@ -172,6 +172,16 @@ def test_evaluate_no_train_leaves_the_self_play_partners_out(cache, grid_file, t
     assert "no self-play partners (--no-train)" in capsys.readouterr().err
 
 
+def test_play_takes_a_partner_of_a_kitchens_set(cache, grid_file, capsys):
+    kitchen = kitchens.resolve(str(grid_file)).name
+    args = ["play", "--layout", str(grid_file), "--agents"]
+    assert main([*args, f"chef/{kitchen}-v1,random"]) == 0
+    assert f"chef/{kitchen}-v1 + random scored" in capsys.readouterr().out
+    assert main([*args, "chef/cramped_room-v1,random"]) == 2
+    err = capsys.readouterr().err
+    assert f"unknown partner 'chef/cramped_room-v1' on kitchen {kitchen}: use chef/{kitchen}" in err
+
+
 def test_partners_list_shows_a_kitchens_set(cache, grid_file, capsys):
     assert main(["partners", "list", "--layout", str(grid_file), "--json", "-"]) == 0
     ids = [d["id"] for d in json.loads(capsys.readouterr().out)]

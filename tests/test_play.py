@@ -30,7 +30,8 @@ def test_play_refuses_a_partner_of_another_layout_in_one_line(tmp_path, capsys):
     grid.write_text("XXPXX\nO1 2O\nX   X\nX   X\nXDXSX\n")
     assert main(["play", "--layout", str(grid), "--agents", "chef/cramped_room-v1,idle"]) == 2
     err = capsys.readouterr().err
-    assert "plays on cramped_room, not on tall" in err and len(err.strip().splitlines()) == 1
+    assert "unknown partner 'chef/cramped_room-v1' on kitchen tall_" in err
+    assert "use chef/tall_" in err and len(err.strip().splitlines()) == 1
     argv = ["play", "--layout", "coordination_ring", "--agents", "idle,chef/cramped_room-v1"]
     assert main(argv) == 2
     assert "use chef/coordination_ring-v1" in capsys.readouterr().err

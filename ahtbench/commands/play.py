@@ -17,9 +17,9 @@ from ahtbench.commands.options import (
     sandbox_limits,
 )
 from ahtbench.errors import UserError
-from ahtbench.overcooked.layouts import get_layout
 from ahtbench.overcooked.render import render_rich
 from ahtbench.rollout import play
+from ahtbench.train.entries import BUDGETS
 
 BUILTIN_PLAYERS = {"random": RandomAgent, "idle": IdleAgent}
 
@@ -33,7 +33,8 @@ def make_player(
 ):
     """A player by name: a built-in (random, idle), an agent .py file (given `agent_seed`, as
     make_agent(layout, seed=agent_seed)), checkpoint .pt or ONNX model .onnx (played in the
-    evaluator's sandbox with `limits`, closed with `stack`), or a partner id."""
+    evaluator's sandbox with `limits`, closed with `stack`), or a partner id (on a custom
+    kitchen, one of its own set, as `ahtbench partners list --layout FILE` shows them)."""
     if name in BUILTIN_PLAYERS:
         return BUILTIN_PLAYERS[name](layout)
     if Path(name).suffix in (".py", ".pt", ".onnx") or Path(name).exists():
@@ -46,6 +47,10 @@ def make_player(
             stack.enter_context(sandbox)
         sandbox.load(layout)  # a checkpoint of another layout fails here, in one line
         return sandbox.agent(layout)
+    from ahtbench.kitchens import registry as kitchens
+
+    if kitchens.is_custom(layout):
+        return _kitchen_partner(name, layout)
     try:
         from ahtbench import partners
     except ImportError:
@@ -62,6 +67,20 @@ def make_player(
             raise UserError(f"partner {name!r} plays on {spec.layout}, not on {layout}; {hint}")
         return partners.build(name)
     raise UserError(f"unknown player {name!r}: use one of {', '.join(BUILTIN_PLAYERS)}")
+
+
+def _kitchen_partner(name: str, kitchen: str):
+    """Partner `name` of the custom kitchen's set (with its self-play partners where trained)."""
+    from ahtbench.evaluate.partner_set import PartnerSet
+    from ahtbench.kitchens import partner_set as kitchen_partners
+
+    budgets = [b for b in BUDGETS if kitchen_partners.self_play_index(kitchen, b).is_file()]
+    chosen = PartnerSet(kitchen_partners.registry_name(kitchen, budgets[-1] if budgets else None))
+    if name not in chosen.specs:
+        same = f"{name.split('/')[0]}/{kitchen}-v1"
+        hint = f"use {same}" if same in chosen.specs else "`ahtbench partners list --layout FILE`"
+        raise UserError(f"unknown partner {name!r} on kitchen {kitchen}: {hint}")
+    return chosen.build(name)
 
 
 def register(subparsers) -> None:
@@ -94,7 +113,10 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    layout = get_layout(args.layout)
+    from ahtbench.kitchens import registry as kitchens
+
+    # a grid file is registered and checked as evaluate does, so its partners' ids resolve
+    layout = kitchens.resolve(args.layout)
     names = [n.strip() for n in args.agents.split(",")]
     if len(names) != 2:
         raise UserError(f"--agents takes two players separated by a comma, got {args.agents!r}")
