@@ -31,7 +31,7 @@ def test_play_accepts_a_layout_file(tmp_path, capsys):
     grid = tmp_path / "big.txt"
     grid.write_text("XXXPXXXX\nO 1    X\nX  XX  S\nD    2 X\nXXXXPXXX\n")
     assert main(["play", "--layout", str(grid)]) == 0
-    assert capsys.readouterr().out.startswith("big:")
+    assert capsys.readouterr().out.startswith("big_")  # registered, as evaluate names it
 
 
 def test_bench_env_writes_json(tmp_path):

@@ -410,7 +410,10 @@ def resolve_layouts(results: Results, requested: Sequence[str] | None) -> tuple[
     for name in requested:
         key = kitchen_key(name)
         if key not in LAYOUTS and key not in have:
-            raise UserError(f"unknown layout {name!r}; choose from {', '.join(LAYOUTS)}")
+            raise UserError(
+                f"unknown layout {name!r}: available: {', '.join(LAYOUTS)} (or a path to a "
+                "grid file)"
+            )
         if key not in have:
             raise UserError(
                 f"no results on {key} in {', '.join(results.sources)}; layouts with results: "
