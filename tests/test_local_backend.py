@@ -46,3 +46,20 @@ def test_pool_workers_end_when_their_parent_is_killed(tmp_path):
     while _running(worker) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not _running(worker)
+
+
+def _worker_pid_then_sleep(seconds: float) -> int:
+    import os
+
+    time.sleep(seconds)
+    return os.getpid()
+
+
+def test_terminate_stops_a_busy_worker_at_once():
+    from ahtbench.backends.local import LocalBackend
+
+    backend = LocalBackend(1)
+    pid = backend.submit(_worker_pid_then_sleep, 0).result()
+    busy = backend.submit(_worker_pid_then_sleep, 600)
+    backend.terminate()  # close() would wait the 600 s out
+    assert not _running(pid) and busy.done()

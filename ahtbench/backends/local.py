@@ -66,10 +66,18 @@ class LocalBackend:
     def share(self, value: Any) -> Any:
         return value
 
-    def close(self, wait: bool = True) -> None:
-        """Stop the workers; `wait=False` returns at once (a worker still busy ends when its
-        call does, or with this process)."""
-        self._pool.shutdown(wait=wait, cancel_futures=True)
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def terminate(self) -> None:
+        """Stop the workers now, whatever they are doing (their sandboxes die with them)."""
+        # no public way before Python 3.14's terminate_workers()
+        processes = list((getattr(self._pool, "_processes", None) or {}).values())
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        for process in processes:
+            process.terminate()
+        for process in processes:
+            process.join(5)
 
     def __enter__(self) -> LocalBackend:
         return self

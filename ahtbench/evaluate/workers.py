@@ -209,9 +209,12 @@ class WarmPool:
         self.ready = [self.backend.submit(_worker_warm, *args) for _ in range(workers)]
 
     def close(self) -> None:
-        """Stop the workers without waiting for a warm-up nobody needs (they end on their own,
-        and with this process at the latest)."""
-        self.backend.close(wait=all(f.done() for f in self.ready))
+        """Stop the workers; one still warming up is stopped at once (nobody needs it: the
+        evaluation ended, or was interrupted, before it was ready)."""
+        if all(f.done() for f in self.ready):
+            self.backend.close()
+        else:
+            self.backend.terminate()
 
 
 def submission_files(submission: Submission, inputs: Iterable[str] = ()) -> list[str]:
