@@ -77,3 +77,15 @@ def test_the_parsers_activation_names_are_the_networks():
     from ahtbench.nets import ACTIVATIONS
 
     assert ACTIVATION_NAMES == tuple(sorted(ACTIVATIONS))
+
+
+def test_evaluate_still_takes_the_old_name_of_its_memory_limit():
+    from ahtbench.cli import build_parser
+    from ahtbench.commands.evaluate import config_from_args
+
+    def memory(*argv):
+        return config_from_args(build_parser().parse_args(["evaluate", "a.py", *argv])).limits
+
+    assert memory().memory_mb == 4096
+    assert memory("--memory-mb", "100").memory_mb == memory("--memory-limit", "100").memory_mb
+    assert memory("--memory-mb", "100").memory_mb == 100

@@ -68,6 +68,14 @@ def register(subparsers) -> None:
                 help=f"{help_text}"
                 + ("" if "default" in help_text or default is None else f" (default: {default})"),
             )
+    # the name --memory-limit had before 0.2.0's other limits were named alike; kept working
+    p.add_argument(
+        "--memory-mb",
+        dest="memory_limit",
+        type=int,
+        default=argparse.SUPPRESS,
+        help=argparse.SUPPRESS,
+    )
     p.set_defaults(run=run)
 
 
