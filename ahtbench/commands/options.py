@@ -88,27 +88,14 @@ def add_sandbox_options(parser: argparse.ArgumentParser | argparse._ArgumentGrou
         Limits,
     )
 
-    parser.add_argument(
-        "--memory-limit",
-        type=int,
-        default=Limits.memory_mb,
-        metavar="MIB",
-        help=f"{MEMORY_LIMIT_HELP} (default: {Limits.memory_mb})",
-    )
-    parser.add_argument(
-        "--disk-limit",
-        type=int,
-        default=Limits.disk_mb,
-        metavar="MIB",
-        help=f"{DISK_LIMIT_HELP} (default: {Limits.disk_mb})",
-    )
-    parser.add_argument(
-        "--proc-limit",
-        type=int,
-        default=Limits.max_processes,
-        metavar="N",
-        help=f"{PROC_LIMIT_HELP} (default: {Limits.max_processes})",
-    )
+    for flag, default, metavar, text in (
+        ("--memory-limit", Limits.memory_mb, "MIB", MEMORY_LIMIT_HELP),
+        ("--disk-limit", Limits.disk_mb, "MIB", DISK_LIMIT_HELP),
+        ("--proc-limit", Limits.max_processes, "N", PROC_LIMIT_HELP),
+    ):
+        parser.add_argument(
+            flag, type=int, default=default, metavar=metavar, help=f"{text} (default: {default})"
+        )
     add_allow_path_option(parser)
 
 

@@ -105,7 +105,8 @@ def play_layout(
     half = k * n
     # Every partner's games start from play_pair's states: game (s, e) of a pair is game
     # s * N + e of one reset of 2N games.
-    pair_state = engine.reset(get_layout(layout), 2 * n, seed)
+    grid = get_layout(layout)
+    pair_state = engine.reset(grid, 2 * n, seed)
     source = np.empty(b, np.int64)
     source[slots.reshape(-1)] = np.tile(np.arange(2 * n), k)
     state = pair_state[source]
@@ -127,14 +128,10 @@ def play_layout(
     # as when played alone (one that keeps a reference to its observations never sees
     # another partner's).
     table = encoding_table()
-    n_cells = get_layout(layout).n_cells
+    n_cells = grid.n_cells
     direct = hasattr(agent, "obs_buffer")
     overlap = hasattr(agent, "send_act")
-    mine = (
-        agent.obs_buffer()
-        if direct
-        else np.empty((b, *observation_shape(get_layout(layout))), np.uint8)
-    )
+    mine = agent.obs_buffer() if direct else np.empty((b, *observation_shape(grid)), np.uint8)
     mine_cells = mine.reshape(b, n_cells, -1)
     theirs_all = np.empty((k, 2 * n, *mine.shape[1:]), np.uint8)
     theirs_cells = theirs_all.reshape(k, 2 * n, n_cells, -1)

@@ -175,9 +175,8 @@ def _worker_warm(
     reports it first."""
     players = _WORKER_PLAYERS
     try:
-        if players.sandbox is None:
-            players.sandbox = Sandbox(submission, limits)
-            players.sandbox.prefetch(*layouts)
+        for layout in layouts:
+            players.agent(submission, layout, limits)  # starts the sandbox, sends the load
         for partner_id in partner_ids:
             players.partner(partners_module, partner_id)
     except Exception:  # noqa: BLE001 (see above)

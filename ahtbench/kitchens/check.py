@@ -31,7 +31,7 @@ STATIONS = (
 
 
 # The largest kitchen side: the scripted partners plan on tables of (cells)^3 entries
-# (`ahtbench.scripted.tables`), 1.5 GB and about a minute per process at 24 x 24.
+# (`ahtbench.scripted.tables`) of 9 bytes each: 1.7 GB per process at 24 x 24.
 MAX_SIDE = 24
 
 
