@@ -322,8 +322,10 @@ def test_a_best_response_starts_once_its_own_partners_are_trained(loopback, tmp_
     from ahtbench.backends.training import train_reference
     from ahtbench.train.entries import Budget
 
+    # The group of 8 trains long enough that the group of 3 and BR(H_gamma) fit in it even when
+    # the other node's Ray worker starts seconds late (a cold start on a loaded machine).
     budget = Budget(
-        "ray-test", sp_steps=40 * 32 * 16, br_steps=4 * 32 * 16, games=32, rollout_steps=16
+        "ray-test", sp_steps=120 * 32 * 16, br_steps=4 * 32 * 16, games=32, rollout_steps=16
     )
     rows: list[tuple[str, int]] = []
     train_reference(
