@@ -15,11 +15,16 @@
  *   - tanh is MKL's vmsTanh, the function torch's tanh calls (given by its address).
  *
  * A zero input adds nothing to a fused multiply-add (fma(0, w, s) = s), so the first layer skips
- * them: an observation is mostly zeros, and that is where the time goes.
+ * them: an observation is mostly zeros. Each row's operations and their order are fixed by the
+ * list above; what is free is how rows share the work: hidden layers take two rows at a time
+ * (one load of the weights for both) and the narrow output layer eight, one row per vector lane.
  */
 #include <math.h>
 #include <stdint.h>
 #include <string.h>
+#if defined(__AVX__)
+#include <immintrin.h>
+#endif
 
 /* A product and a sum are two roundings unless fmaf says otherwise: never fuse them here. */
 #if defined(__clang__)
@@ -30,6 +35,7 @@
 
 #define BLOCK 192
 #define MAX_INPUTS 65536
+#define MAX_NARROW8 1024 /* inputs of a narrow layer played 8 rows at once (its stack copy) */
 
 typedef void (*vector_tanh)(int n, const float *in, float *out, long long mode);
 
@@ -50,14 +56,17 @@ static int is_wide(int n_out) { return n_out >= 16 && n_out % 8 == 0; }
 /* Where row x (K inputs, float or uint8 codes) is not zero: their indices, in order. */
 static int nonzeros(int K, const float *x, const uint8_t *codes, int *index) {
     int n = 0, k = 0;
+#if defined(__AVX2__)
+    /* a mask of the nonzero lanes of 32 codes at a time, read off bit by bit */
     if (codes) {
-        for (; k + 8 <= K; k += 8) {
-            uint64_t word;
-            memcpy(&word, codes + k, 8);
-            if (!word) continue;
-            for (int i = k; i < k + 8; i++)
-                if (codes[i]) index[n++] = i;
+        for (; k + 32 <= K; k += 32) {
+            __m256i v = _mm256_loadu_si256((const __m256i *)(codes + k));
+            uint32_t m = ~(uint32_t)_mm256_movemask_epi8(_mm256_cmpeq_epi8(v, _mm256_setzero_si256()));
+            for (; m; m &= m - 1) index[n++] = k + __builtin_ctz(m);
         }
+    }
+#endif
+    if (codes) {
         for (; k < K; k++)
             if (codes[k]) index[n++] = k;
     } else {
@@ -70,7 +79,6 @@ static int nonzeros(int K, const float *x, const uint8_t *codes, int *index) {
 /* acc[0..8 V) = fma(x_k, w_k[0..8 V), acc) for each input k listed in index, in order: V vectors
  * of 8 outputs side by side, so that V chains of fused multiply-adds run at once. */
 #if defined(__AVX__) && defined(__FMA__)
-#include <immintrin.h>
 static inline __attribute__((always_inline)) void fma_inputs(const int V, float *acc, int n,
                                                              const int *index, const float *x,
                                                              const uint8_t *codes, const float *w,
@@ -142,6 +150,82 @@ static void wide_row(int K, int N, const float *x, const uint8_t *codes, const f
 NARROW(4)
 NARROW(8)
 
+#if defined(__AVX__) && defined(__FMA__)
+/* wide_row's arithmetic for rows r0 and r0 + 1 (R = 2) or r0 alone (R = 1) at once, outputs
+ * [j, j + 8 V), every input taken (a zero input adds nothing: fma(0, w, s) = s): the two rows
+ * share each load of the weights and keep 2 V chains of fused multiply-adds in flight. */
+static inline __attribute__((always_inline)) void wide_rows(const int R, const int V, int K,
+                                                            int N, const float *x, const float *w,
+                                                            const float *b, float *out, int j) {
+    __m256 o[2][4];
+    for (int r = 0; r < R; r++)
+        for (int v = 0; v < V; v++) o[r][v] = _mm256_loadu_ps(b + j + 8 * v);
+    for (int start = 0; start < K; start += BLOCK) {
+        int end = K - start < BLOCK ? K : start + BLOCK;
+        __m256 acc[2][4];
+        for (int r = 0; r < R; r++)
+            for (int v = 0; v < V; v++) acc[r][v] = _mm256_setzero_ps();
+        for (int k = start; k < end; k++) {
+            const float *wk = w + (long)k * N + j;
+            __m256 wv[4];
+            for (int v = 0; v < V; v++) wv[v] = _mm256_loadu_ps(wk + 8 * v);
+            for (int r = 0; r < R; r++) {
+                __m256 xk = _mm256_set1_ps(x[(long)r * K + k]);
+                for (int v = 0; v < V; v++) acc[r][v] = _mm256_fmadd_ps(xk, wv[v], acc[r][v]);
+            }
+        }
+        for (int r = 0; r < R; r++)
+            for (int v = 0; v < V; v++) o[r][v] = _mm256_add_ps(o[r][v], acc[r][v]);
+    }
+    for (int r = 0; r < R; r++)
+        for (int v = 0; v < V; v++) _mm256_storeu_ps(out + (long)r * N + j + 8 * v, o[r][v]);
+}
+
+#define WIDE_CASE(R, V) \
+    case V: wide_rows(R, V, K, N, x, w, b, out, j); break;
+
+/* A wide layer of float inputs (a hidden layer's outputs) for n rows, two at a time. */
+static void wide_dense(int n, int K, int N, const float *x, const float *w, const float *b,
+                       float *out) {
+    int s = 0;
+    for (; s + 2 <= n; s += 2, x += 2L * K, out += 2L * N)
+        for (int j = 0; j < N; j += 32) switch ((N - j < 32 ? N - j : 32) / 8) {
+                WIDE_CASE(2, 1) WIDE_CASE(2, 2) WIDE_CASE(2, 3) WIDE_CASE(2, 4)
+            }
+    for (; s < n; s++, x += K, out += N)
+        for (int j = 0; j < N; j += 32) switch ((N - j < 32 ? N - j : 32) / 8) {
+                WIDE_CASE(1, 1) WIDE_CASE(1, 2) WIDE_CASE(1, 3) WIDE_CASE(1, 4)
+            }
+}
+
+/* narrow_output##L for 8 rows at once, one row per vector lane: lane[i] of the 8 rows in one
+ * vector, the same products and sums in the same order for each row. xt holds the rows'
+ * inputs transposed: (K, 8). out gets the 8 rows' output j, out[r * N]. */
+#define NARROW8(L)                                                                     \
+    static void narrow_outputs8_##L(int K, const float *xt, const float *w_j, float bias, \
+                                    float *out, int N) {                               \
+        __m256 lane[L];                                                                \
+        for (int i = 0; i < L; i++) lane[i] = _mm256_setzero_ps();                     \
+        int k = 0;                                                                     \
+        for (; k + L <= K; k += L)                                                     \
+            for (int i = 0; i < L; i++)                                                \
+                lane[i] = _mm256_add_ps(                                               \
+                    lane[i], _mm256_mul_ps(_mm256_loadu_ps(xt + 8L * (k + i)),         \
+                                           _mm256_set1_ps(w_j[k + i])));               \
+        for (; k < K; k++)                                                             \
+            lane[k % L] = _mm256_add_ps(                                               \
+                lane[k % L],                                                           \
+                _mm256_mul_ps(_mm256_loadu_ps(xt + 8L * k), _mm256_set1_ps(w_j[k])));  \
+        for (int half = L / 2; half >= 1; half /= 2)                                   \
+            for (int i = 0; i < half; i++) lane[i] = _mm256_add_ps(lane[i], lane[i + half]); \
+        float o[8];                                                                    \
+        _mm256_storeu_ps(o, _mm256_add_ps(lane[0], _mm256_set1_ps(bias)));             \
+        for (int r = 0; r < 8; r++) out[(long)r * N] = o[r];                           \
+    }
+NARROW8(4)
+NARROW8(8)
+#endif
+
 static void activate(const Mlp *net, float *x, long n) {
     if (net->relu) {
         for (long i = 0; i < n; i++) x[i] = x[i] > 0.0f ? x[i] : 0.0f;
@@ -163,16 +247,36 @@ int mlp_forward(const Mlp *net, int n, const float *x, const uint8_t *codes, flo
         int last = layer == net->n_layers - 1;
         float *dst = last ? out : next;
         if (K > MAX_INPUTS || (layer == 0 && codes && !is_wide(N))) return -1;
-        if (is_wide(N)) {
+        if (is_wide(N) && layer > 0) {
+#if defined(__AVX__) && defined(__FMA__)
+            wide_dense(n, K, N, in, net->w[layer], net->b[layer], dst);
+#else
             int index[MAX_INPUTS];
             for (int s = 0; s < n; s++)
-                wide_row(K, N, layer == 0 ? (codes ? NULL : x + (long)s * K) : in + (long)s * K,
-                         layer == 0 && codes ? codes + (long)s * K : NULL, net->w[layer],
-                         net->b[layer], dst + (long)s * N, index);
+                wide_row(K, N, in + (long)s * K, NULL, net->w[layer], net->b[layer],
+                         dst + (long)s * N, index);
+#endif
+        } else if (is_wide(N)) {
+            int index[MAX_INPUTS];
+            for (int s = 0; s < n; s++)
+                wide_row(K, N, codes ? NULL : x + (long)s * K, codes ? codes + (long)s * K : NULL,
+                         net->w[layer], net->b[layer], dst + (long)s * N, index);
         } else {
             const float *src = layer == 0 ? x : in, *w = net->w[layer], *b = net->b[layer];
-            int four = N - N % 4;
-            for (int s = 0; s < n; s++) {
+            int four = N - N % 4, s = 0;
+#if defined(__AVX__) && defined(__FMA__)
+            float xt[8 * MAX_NARROW8];
+            for (; K <= MAX_NARROW8 && s + 8 <= n; s += 8) {
+                for (int r = 0; r < 8; r++)
+                    for (int k = 0; k < K; k++) xt[8L * k + r] = src[(long)(s + r) * K + k];
+                float *o = dst + (long)s * N;
+                for (int j = 0; j < four; j++)
+                    narrow_outputs8_4(K, xt, w + (long)j * K, b[j], o + j, N);
+                for (int j = four; j < N; j++)
+                    narrow_outputs8_8(K, xt, w + (long)j * K, b[j], o + j, N);
+            }
+#endif
+            for (; s < n; s++) {
                 const float *row = src + (long)s * K;
                 float *o = dst + (long)s * N;
                 for (int j = 0; j < four; j++) o[j] = narrow_output4(K, row, w + (long)j * K, b[j]);
@@ -186,4 +290,31 @@ int mlp_forward(const Mlp *net, int n, const float *x, const uint8_t *codes, flo
         }
     }
     return 0;
+}
+
+/* nets.sample_actions for float32 logits (n, A), given its uniform draws u (n,): numpy's
+ * operations in numpy's order, in double: each row less its maximum (NaN if any is NaN), exp,
+ * running sums left to right, the draw scaled by the total, the action the number of running
+ * sums below it, at most A - 1. exp is the C library's; mlp_kernel.py checks it is numpy's. */
+void sample_softmax(int n, int A, const float *logits, const double *u, int64_t *action) {
+    double cdf[256];
+    for (int s = 0; s < n; s++) {
+        const float *l = logits + (long)s * A;
+        double m = l[0];
+        for (int a = 1; a < A; a++) {
+            double v = l[a];
+            if (v != v || m != m) m = m != m ? m : v; /* numpy's maximum keeps NaN */
+            else if (v > m) m = v;
+        }
+        double sum = 0.0;
+        for (int a = 0; a < A; a++) {
+            double p = exp((double)l[a] - m);
+            sum = a == 0 ? p : sum + p;
+            cdf[a] = sum;
+        }
+        double threshold = u[s] * cdf[A - 1];
+        int64_t below = 0;
+        for (int a = 0; a < A; a++) below += cdf[a] < threshold;
+        action[s] = below < A - 1 ? below : A - 1;
+    }
 }

@@ -50,6 +50,8 @@ def library() -> ctypes.CDLL | None:
     if lib is not None:
         lib.mlp_forward.argtypes = [POINTER(_Mlp), c_int, c_void_p, c_void_p, c_void_p, c_void_p]
         lib.mlp_forward.restype = c_int
+        lib.sample_softmax.argtypes = [c_int, c_int, c_void_p, c_void_p, c_void_p]
+        lib.sample_softmax.restype = None
     return lib
 
 
@@ -61,6 +63,72 @@ def _torch_tanh() -> int | None:
         return ctypes.cast(lib.vmsTanh, c_void_p).value
     except (OSError, AttributeError):
         return None
+
+
+def sample_softmax_numpy(logits: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """(B, A) logits and (B,) uniform draws in [0, 1) -> (B,) int64 actions from their softmax:
+    the first action whose running sum of probabilities (unnormalised, in float64) exceeds the
+    draw times their total."""
+    logits = np.asarray(logits, np.float64)
+    probs = np.exp(logits - logits.max(axis=1, keepdims=True))
+    cdf = np.cumsum(probs, axis=1)
+    u = u * cdf[:, -1]
+    return np.minimum((cdf < u[:, None]).sum(axis=1), logits.shape[1] - 1)
+
+
+def sample_softmax(logits: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """`sample_softmax_numpy`'s actions, from the C kernel where it computes them bit for bit
+    (float32 logits, a C library whose exp is numpy's: checked once per process)."""
+    logits = np.asarray(logits)
+    if (
+        logits.dtype == np.float32
+        and logits.ndim == 2
+        and 0 < logits.shape[1] <= _MAX_ACTIONS
+        and logits.shape[0] == len(u)
+        and _c_sampler_agrees()
+    ):
+        return _sample_c(logits, np.asarray(u, np.float64))
+    return sample_softmax_numpy(logits, u)
+
+
+_MAX_ACTIONS = 256  # sample_softmax's row buffer in mlp_kernel.c
+
+
+def _sample_c(logits: np.ndarray, u: np.ndarray) -> np.ndarray:
+    logits, u = np.ascontiguousarray(logits), np.ascontiguousarray(u)
+    action = np.empty(len(logits), np.int64)
+    library().sample_softmax(
+        len(logits),
+        logits.shape[1],
+        native.pointer(logits),
+        native.pointer(u),
+        native.pointer(action),
+    )
+    return action
+
+
+@functools.cache
+def _c_sampler_agrees() -> bool:
+    """Whether the C sampler picks numpy's actions on probe logits (another libm or a numpy with
+    its own exp would not: then numpy samples)."""
+    if library() is None:
+        return False
+    rng = np.random.default_rng(0)
+    scale = np.array([1e-3, 1.0, 10.0, 100.0, 1e4], np.float32).repeat(1000)[:, None]
+    logits = (rng.standard_normal((len(scale), 6)) * scale).astype(np.float32)
+    logits[:100] = np.round(logits[:100])  # ties
+    logits[100, 2] = -np.inf
+    logits[101, 3] = np.nan
+    logits[102] = 0.0
+    u = rng.random(len(logits))
+    for shape in ((len(logits), 6), (len(logits) * 6 // 5, 5), (len(logits) * 2, 3)):
+        x = logits.reshape(shape)
+        draws = np.resize(u, len(x))
+        with np.errstate(invalid="ignore"):
+            numpys = sample_softmax_numpy(x, draws)
+        if not np.array_equal(_sample_c(x, draws), numpys):
+            return False
+    return True
 
 
 def status() -> str:

@@ -317,10 +317,11 @@ def sample_actions(logits: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """(B, A) logits -> (B,) int64 actions drawn from their softmax, one uniform draw per game.
 
     Shared by every player of logits (torch checkpoints, ONNX models), so that the same logits
-    and the same seed give the same actions whichever runtime computed them.
+    and the same seed give the same actions whichever runtime computed them. The arithmetic is
+    `ahtbench.mlp_kernel.sample_softmax_numpy`'s (float64 probabilities, running sums), in C
+    where that gives the same bits.
     """
-    logits = np.asarray(logits, np.float64)
-    probs = np.exp(logits - logits.max(axis=1, keepdims=True))
-    cdf = np.cumsum(probs, axis=1)
-    u = rng.random(len(logits)) * cdf[:, -1]
-    return np.minimum((cdf < u[:, None]).sum(axis=1), logits.shape[1] - 1)
+    from ahtbench import mlp_kernel
+
+    logits = np.asarray(logits)
+    return mlp_kernel.sample_softmax(logits, rng.random(len(logits)))

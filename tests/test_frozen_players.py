@@ -139,3 +139,36 @@ def test_frozen_mlp_plays_torch_below_min_rows_and_for_unknown_modules():
     x = np.random.default_rng(0).standard_normal((mlp_kernel.MIN_ROWS - 1, 8)).astype(np.float32)
     with torch.no_grad():
         assert np.array_equal(_bits(frozen(x)), _bits(relu(torch.from_numpy(x)).numpy()))
+
+
+@pytest.mark.parametrize("rows", [4, 5, 7, 9, 15, 17, 33])
+def test_frozen_mlp_rows_in_blocks_and_tails_get_torchs_bits(rows):
+    """The kernel plays hidden layers two rows and the output layer eight rows at a time: every
+    remainder of those blocks gives torch's bits too."""
+    path = REPO / "agents" / "examples" / "checkpoints" / "counter_circuit.pt"
+    model = load_policy(path)[0]
+    frozen = mlp_kernel.FrozenMLP(model.actor, codes=True)
+    assert frozen.in_c
+    state = engine.reset(get_layout("counter_circuit"), rows, 5)
+    obs = observe(state)[0].reshape(rows, -1)
+    with torch.no_grad():
+        torchs = model.actor(torch.from_numpy(obs).float()).numpy()
+    assert np.array_equal(_bits(frozen(obs)), _bits(torchs))
+
+
+def test_sampling_in_c_draws_numpys_actions():
+    rng = np.random.default_rng(11)
+    logits = (rng.standard_normal((3000, 6)) * rng.choice([0.01, 1, 30, 1e5], (3000, 1))).astype(
+        np.float32
+    )
+    logits[:50] = 0.0  # ties everywhere
+    logits[50, 1] = np.nan
+    logits[51, :] = -np.inf
+    logits[52, 4] = np.inf
+    u = rng.random(len(logits))
+    assert mlp_kernel._c_sampler_agrees()
+    c = mlp_kernel.sample_softmax(logits, u)
+    with np.errstate(invalid="ignore"):  # the infinite row's inf - inf
+        assert np.array_equal(c, mlp_kernel.sample_softmax_numpy(logits, u))
+    assert np.array_equal(mlp_kernel._sample_c(logits, u), c)
+    assert c.dtype == np.int64 and set(np.unique(c)) <= set(range(6))
