@@ -76,24 +76,45 @@ static int nonzeros(int K, const float *x, const uint8_t *codes, int *index) {
     return n;
 }
 
-/* acc[0..8 V) = fma(x_k, w_k[0..8 V), acc) for each input k listed in index, in order: V vectors
- * of 8 outputs side by side, so that V chains of fused multiply-adds run at once. */
 #if defined(__AVX__) && defined(__FMA__)
-static inline __attribute__((always_inline)) void fma_inputs(const int V, float *acc, int n,
+/* wide_row's arithmetic for outputs [j, j + 8 V): per block of inputs, acc = fma(x_k, w_k, acc)
+ * for each nonzero input k in order, from 0, then out += acc; V chains of fused multiply-adds
+ * at once, the outputs and the sums in registers. */
+static inline __attribute__((always_inline)) void sparse_row(const int V, int K, int N, int n,
                                                              const int *index, const float *x,
                                                              const uint8_t *codes, const float *w,
-                                                             long ldw) {
-    __m256 a[8];
-    for (int v = 0; v < V; v++) a[v] = _mm256_loadu_ps(acc + 8 * v);
-    for (int e = 0; e < n; e++) {
-        int k = index[e];
-        __m256 xk = _mm256_set1_ps(codes ? (float)codes[k] : x[k]);
-        const float *wk = w + (long)k * ldw;
-        for (int v = 0; v < V; v++) a[v] = _mm256_fmadd_ps(xk, _mm256_loadu_ps(wk + 8 * v), a[v]);
+                                                             const float *b, float *out, int j) {
+    __m256 o[8];
+    for (int v = 0; v < V; v++) o[v] = _mm256_loadu_ps(b + j + 8 * v);
+    for (int start = 0, e = 0; start < K; start += BLOCK) {
+        __m256 acc[8];
+        for (int v = 0; v < V; v++) acc[v] = _mm256_setzero_ps();
+        for (; e < n && index[e] < start + BLOCK; e++) {
+            int k = index[e];
+            __m256 xk = _mm256_set1_ps(codes ? (float)codes[k] : x[k]);
+            const float *wk = w + (long)k * N + j;
+            for (int v = 0; v < V; v++) acc[v] = _mm256_fmadd_ps(xk, _mm256_loadu_ps(wk + 8 * v), acc[v]);
+        }
+        for (int v = 0; v < V; v++) o[v] = _mm256_add_ps(o[v], acc[v]);
     }
-    for (int v = 0; v < V; v++) _mm256_storeu_ps(acc + 8 * v, a[v]);
+    for (int v = 0; v < V; v++) _mm256_storeu_ps(out + j + 8 * v, o[v]);
+}
+
+#define SPARSE_CASE(V) \
+    case V: sparse_row(V, K, N, n, index, x, codes, w, b, out, j); break;
+
+/* One wide layer for one row whose inputs are x (float) or codes (uint8); index is scratch for
+ * K ints. */
+static void wide_row(int K, int N, const float *x, const uint8_t *codes, const float *w,
+                     const float *b, float *out, int *index) {
+    int n = nonzeros(K, x, codes, index);
+    for (int j = 0; j < N; j += 64) switch ((N - j < 64 ? N - j : 64) / 8) {
+            SPARSE_CASE(1) SPARSE_CASE(2) SPARSE_CASE(3) SPARSE_CASE(4)
+            SPARSE_CASE(5) SPARSE_CASE(6) SPARSE_CASE(7) SPARSE_CASE(8)
+        }
 }
 #else
+/* acc[0..8 V) = fma(x_k, w_k[0..8 V), acc) for each input k listed in index, in order. */
 static inline void fma_inputs(const int V, float *acc, int n, const int *index, const float *x,
                               const uint8_t *codes, const float *w, long ldw) {
     for (int e = 0; e < n; e++) {
@@ -102,7 +123,6 @@ static inline void fma_inputs(const int V, float *acc, int n, const int *index, 
         for (int j = 0; j < 8 * V; j++) acc[j] = fmaf(xk, w[(long)k * ldw + j], acc[j]);
     }
 }
-#endif
 
 #define FMA_CASE(V) \
     case V: fma_inputs(V, acc, n, index, x, codes, w, ldw); break;
@@ -133,6 +153,7 @@ static void wide_row(int K, int N, const float *x, const uint8_t *codes, const f
         e0 = e1;
     }
 }
+#endif
 
 /* One narrow layer's output: x's dot product with w_j (its row of torch's weight) in L lanes,
  * then the bias. */
