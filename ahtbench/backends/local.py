@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import atexit
 import functools
 import multiprocessing
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -33,8 +35,22 @@ def die_with_parent(parent_pid: int, initializer: Callable[..., None] | None, *a
     if os.getppid() != parent_pid:  # the parent died before this worker got here
         os._exit(1)
     threading.Thread(target=watch, name="ahtbench-parent-watch", daemon=True).start()
+    atexit.register(_exit_without_teardown)
     if initializer is not None:
         initializer(*args)
+
+
+def _exit_without_teardown() -> None:
+    """A spawned worker's last step, once the pool has told it to stop and multiprocessing's own
+    exit handlers and the workers' finalizers have run: leave without the interpreter's teardown
+    (with torch imported, about 0.4 s that the pool's shutdown, and so the evaluation, waits
+    for). Forked children leave the same way (os._exit)."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError, AttributeError):
+            pass
+    os._exit(0)
 
 
 def worker_pool(workers: int, initializer=None, initargs: tuple = ()) -> ProcessPoolExecutor:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict
 
 import numpy as np
@@ -68,8 +69,6 @@ def summarize(
     normalizers = np.array([refs.get((p.partner_id, p.layout), np.nan) for p in order])
     floors = np.array([floor_refs.get((p.partner_id, p.layout), np.nan) for p in order])
     informative = stats.informative(normalizers, floors)
-    boot = stats.bootstrap_cell_means(returns, reps, random_state)
-    cells = stats.cell_stats(returns, boot)
     groups = {"all": range(len(order))}
     categories = sorted({p.category for p in order})
     layouts = list(dict.fromkeys(p.layout for p in sorted(order, key=_layout_rank)))
@@ -85,16 +84,23 @@ def summarize(
         for lay in layouts
     }
     groups = {k: v for k, v in groups.items() if len(v)}
-    agg = stats.aggregate(
-        [list(r) for r in returns],
-        normalizers,
-        floors,
-        [(p.layout, p.category) for p in order],
-        groups,
-        ci,
-        reps,
-        random_state,
-    )
+    # The two bootstraps draw from generators of their own: the aggregates' in a thread (numpy
+    # draws without the GIL), beside the cells', so that the end of an evaluation uses both
+    # cores.
+    with ThreadPoolExecutor(1) as pool:
+        aggregated = pool.submit(
+            stats.aggregate,
+            [list(r) for r in returns],
+            normalizers,
+            floors,
+            [(p.layout, p.category) for p in order],
+            groups,
+            ci,
+            reps,
+            random_state,
+        )
+        cells = stats.cell_stats(returns, stats.bootstrap_cell_means(returns, reps, random_state))
+        agg = aggregated.result()
     task_means = returns.mean(axis=(1, 2))
     scores = stats.normalized_scores(task_means, normalizers, floors)
 
