@@ -58,3 +58,23 @@ def test_observation_is_the_encoding_table_looked_up_at_the_cell_codes():
         s, *_ = engine.step(s, rng.integers(0, 6, (8, 2)))
     expected = observe(s).reshape(2, 8, -1, 26)
     assert np.array_equal(encoding_table()[cell_codes(s)], expected)
+
+
+@pytest.mark.parametrize("name", ["counter_circuit", "cramped_room"])
+def test_observations_of_chosen_rows_are_those_rows_observations(name):
+    from ahtbench.overcooked.observe import cell_codes, expand_rows, observation_shape
+
+    rng = np.random.default_rng(1)
+    s = engine.reset(LAYOUTS[name], 16, 0)
+    for _ in range(390):  # into the urgency steps, where the codes are offset
+        s, *_ = engine.step(s, rng.integers(0, 6, (16, 2)))
+    both = cell_codes(s).reshape(32, -1)
+    observations = observe(s).reshape(32, *observation_shape(LAYOUTS[name]))
+    rows = rng.integers(0, 32, (3, 11))
+    out = np.full((3, 11, *observations.shape[1:]), 7, np.uint8)
+    assert expand_rows(both, rows, out) is out
+    assert np.array_equal(out, observations[rows])
+    with pytest.raises(IndexError):
+        expand_rows(both, np.array([32]), out[0, :1])
+    with pytest.raises(ValueError):
+        expand_rows(both, rows, out[0])

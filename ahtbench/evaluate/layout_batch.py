@@ -27,7 +27,7 @@ from ahtbench.evaluate.pairs import PairOutcome
 from ahtbench.overcooked import engine
 from ahtbench.overcooked.engine import HORIZON
 from ahtbench.overcooked.layouts import get_layout
-from ahtbench.overcooked.observe import cell_codes, encoding_table, observation_shape
+from ahtbench.overcooked.observe import cell_codes, expand_rows, observation_shape
 from ahtbench.rollout import validate_actions
 from ahtbench.store import now
 
@@ -127,17 +127,15 @@ def play_layout(
     # batch (its seat-1 games, the agent in seat 0, then its seat-0 games) into its own buffer,
     # as when played alone (one that keeps a reference to its observations never sees
     # another partner's).
-    table = encoding_table()
     n_cells = grid.n_cells
     direct = hasattr(agent, "obs_buffer")
     overlap = hasattr(agent, "send_act")
     mine = agent.obs_buffer() if direct else np.empty((b, *observation_shape(grid)), np.uint8)
-    mine_cells = mine.reshape(b, n_cells, -1)
     theirs_all = np.empty((k, 2 * n, *mine.shape[1:]), np.uint8)
-    theirs_cells = theirs_all.reshape(k, 2 * n, n_cells, -1)
-    # rows of the (2 * B, H * W) codes of both seats that partner j reads, in its batch order
+    # rows of the (2 * B, H * W) codes of both seats that the agent reads (seat 0 in games
+    # [0, K * N), seat 1 after) and that partner j reads, in its batch order
+    agent_rows = np.concatenate([np.arange(half), b + np.arange(half, b)])
     partner_rows = np.concatenate([b + slots[:, 0], slots[:, 1]], axis=1)
-    partner_codes = np.empty((k, 2 * n, n_cells), np.int64)
     flat_slots = slots.reshape(k, 2 * n)
     joint = np.empty((b, 2), np.int64)
     returns, shaped = np.zeros(b), np.zeros((b, 2))
@@ -145,15 +143,14 @@ def play_layout(
     split.engine += time.perf_counter() - t2
     for _ in range(HORIZON):
         t = time.perf_counter()
-        np.take(table, codes[0, :half], axis=0, out=mine_cells[:half], mode="clip")
-        np.take(table, codes[1, half:], axis=0, out=mine_cells[half:], mode="clip")
+        both_seats = codes.reshape(2 * b, n_cells)
+        expand_rows(both_seats, agent_rows, mine)
         if direct:
             agent.send_act()
         elif overlap:
             agent.send_act(mine)
         t1 = time.perf_counter()
-        np.take(codes.reshape(2 * b, n_cells), partner_rows, axis=0, out=partner_codes)
-        np.take(table, partner_codes, axis=0, out=theirs_cells, mode="clip")
+        expand_rows(both_seats, partner_rows, theirs_all)
         for j, partner in enumerate(partners):
             p = validate_actions(partner.act(theirs_all[j]), 2 * n, "partner")
             joint[slots[j, 0], 1] = p[:n]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import gc
 import sys
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, replace
@@ -96,6 +97,9 @@ class _Players:
         partners = [self.partner(task.partners_module, p.partner_id) for p in task.pairs]
         first = task.pairs[0]
         seeds = [partner_seed(p.seed, p.partner_id) for p in task.pairs]
+        # What is loaded by now (torch's modules, the partners) lives to the end: out of the
+        # garbage collector's reach, its full collections during play no longer walk it.
+        gc.freeze()
         if not isinstance(task.agent, Reference):
             return play_layout(agent, partners, task.layout, first.episodes, first.seed, seeds)
         # A reference plays each partner alone: the chef draws from one random stream over its

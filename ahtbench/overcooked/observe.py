@@ -149,6 +149,33 @@ def cell_codes(state: State) -> np.ndarray:
     return codes
 
 
+def expand_rows(codes: np.ndarray, rows: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """Observations of chosen rows of codes: ``out[i] = encoding_table()[codes[rows[i]]]``.
+
+    Args:
+        codes: (R, H * W) int64 cell codes (C-contiguous), e.g. `cell_codes` of both seats
+            reshaped to (2 * B, H * W).
+        rows: (...) int64 indices into codes' first axis.
+        out: (*rows.shape, H, W, 26) uint8 C-contiguous buffer, written and returned.
+    """
+    table = _encoding_table()
+    n_cells = codes.shape[-1]
+    if out.dtype != np.uint8 or out.size != rows.size * n_cells * N_CHANNELS:
+        raise ValueError(f"out must be uint8 with {rows.size * n_cells * N_CHANNELS} values")
+    if rows.size and (rows.min() < 0 or rows.max() >= len(codes)):
+        raise IndexError(f"rows must lie in [0, {len(codes)})")
+    lib = native.load(_C_SOURCE)
+    if lib is None or not (codes.flags.c_contiguous and out.flags.c_contiguous):
+        np.take(table, codes[rows], axis=0, out=out.reshape(*rows.shape, n_cells, -1), mode="clip")
+        return out
+    rows = np.ascontiguousarray(rows, np.int64)
+    lib.expand_rows(
+        c_long(rows.size), n_cells, native.pointer(rows), native.pointer(codes),
+        native.pointer(table), len(table), N_CHANNELS, native.pointer(out),
+    )  # fmt: skip
+    return out
+
+
 def observe(state: State, out: np.ndarray | None = None) -> np.ndarray:
     """Observations of both seats.
 
