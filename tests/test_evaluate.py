@@ -697,3 +697,18 @@ def test_shipped_runs_of_another_partner_set_are_not_copied(bundled, tmp_path):
     with Store(tmp_path / "fresh.sqlite") as store:
         left = import_shipped(store, CHEAP_REFERENCES[0], "another-version", reference_pairs)
         assert left == reference_pairs and store.runs().empty
+
+
+def test_default_workers_leave_two_cores_to_a_worker_with_a_sandboxed_submission(monkeypatch):
+    from ahtbench.evaluate import config as eval_config
+
+    for cores, n_tasks, sandboxed, expected in [
+        (2, 5, True, 1),
+        (2, 5, False, 2),
+        (1, 5, True, 1),
+        (16, 5, True, 5),
+        (16, 3, False, 3),
+        (7, 5, True, 3),
+    ]:
+        monkeypatch.setattr(eval_config, "available_cores", lambda cores=cores: cores)
+        assert eval_config.default_workers(n_tasks, sandboxed) == expected, (cores, n_tasks)

@@ -97,9 +97,7 @@ def register(subparsers) -> None:
         type=int,
         help="episodes per partner, layout and seat (default: the evaluation's, 100)",
     )
-    ev.add_argument(
-        "--workers", type=int, help="worker processes (default: the evaluation's: the cores)"
-    )
+    ev.add_argument("--workers", type=int, help="worker processes (default: the evaluation's)")
     ev.add_argument(
         "--isolation",
         default="auto",

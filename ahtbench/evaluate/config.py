@@ -37,9 +37,12 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
-def default_workers(n_tasks: int) -> int:
-    """Worker processes for `n_tasks` layout batches: one per core, but no more than the work."""
-    return max(1, min(available_cores(), n_tasks))
+def default_workers(n_tasks: int, sandboxed: bool = False) -> int:
+    """Worker processes for `n_tasks` layout batches, at most one per batch: one per core, or
+    one per two cores where each plays a submission that computes in a process of its own
+    (`sandboxed`): the worker's partners and that process keep two cores busy between them,
+    and every further pair of processes costs a start-up (with torch, seconds of CPU each)."""
+    return max(1, min(available_cores() // (2 if sandboxed else 1), n_tasks))
 
 
 @dataclass(frozen=True)
@@ -95,7 +98,9 @@ class EvalConfig:
         metadata={
             "metavar": "N",
             "help": "processes playing layouts in parallel, each with its own submission process "
-            "(default: the machine's cores, at most one per layout to play)",
+            "(default: one per two cores, as each keeps two busy with its submission process; "
+            "one per core with --isolation none or for reference runs; at most one per layout "
+            "to play)",
         },
     )
     backend: str = field(

@@ -169,7 +169,8 @@ def evaluate(
             Pair(s.id, str(s.category), s.layout, config.episodes, game_seed(config.seed, s.layout))
             for s in specs
         ]
-        planned = config.workers or default_workers(len(layouts))
+        sandboxed = config.isolation != "none"  # the submission computes beside its worker
+        planned = config.workers or default_workers(len(layouts), sandboxed)
         if backend.is_local and planned > 1:
             likely_todo = _likely_todo(config, submission, partner_set.version, pairs)
             if len({p.layout for p in likely_todo}) > 1:  # else this process plays alone
@@ -213,7 +214,9 @@ def evaluate(
             # Reference pairs go first: concurrent evaluations of this file wait for them.
             shared = SharedReferences(store, partner_set.version, progress.note)
             tasks = shared.claim(_reference_tasks(store, partner_set, specs, references)) + tasks
-            workers = planned if warm else config.workers or default_workers(len(tasks))
+            # references play in their worker's process: one per core while they are left
+            sandboxed = sandboxed and not any(isinstance(t.agent, Reference) for t in tasks)
+            workers = planned if warm else config.workers or default_workers(len(tasks), sandboxed)
             if not backend.is_local:  # locally this process plays too (`play_tasks`)
                 players.close()
             progress.start(sum(t.runs for t in tasks))
