@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 import gc
 import sys
 from collections.abc import Iterable, Iterator, Sequence
@@ -97,9 +98,7 @@ class _Players:
         partners = [self.partner(task.partners_module, p.partner_id) for p in task.pairs]
         first = task.pairs[0]
         seeds = [partner_seed(p.seed, p.partner_id) for p in task.pairs]
-        # What is loaded by now (torch's modules, the partners) lives to the end: out of the
-        # garbage collector's reach, its full collections during play no longer walk it.
-        gc.freeze()
+        _freeze_what_is_loaded()
         if not isinstance(task.agent, Reference):
             return play_layout(agent, partners, task.layout, first.episodes, first.seed, seeds)
         # A reference plays each partner alone: the chef draws from one random stream over its
@@ -125,6 +124,15 @@ def _single_threaded_torch() -> None:
     torch = sys.modules.get("torch")
     if torch is not None and torch.get_num_threads() > 1:
         torch.set_num_threads(1)
+
+
+@functools.cache
+def _freeze_what_is_loaded() -> None:
+    """Before a process first plays: what it has loaded (torch's modules above all) lives to
+    its end, so the garbage collector's full collections during play need not walk it. Once
+    per process: a later freeze would also keep the cyclic garbage of earlier evaluations."""
+    gc.collect()
+    gc.freeze()
 
 
 _WORKER_PLAYERS: _Players | None = None
