@@ -61,7 +61,7 @@ def test_observation_is_the_encoding_table_looked_up_at_the_cell_codes():
 
 
 @pytest.mark.parametrize("name", ["counter_circuit", "cramped_room"])
-def test_observations_of_chosen_rows_are_those_rows_observations(name):
+def test_observations_of_chosen_rows_are_those_rows_observations(name, monkeypatch):
     from ahtbench.overcooked.observe import cell_codes, expand_rows, observation_shape
 
     rng = np.random.default_rng(1)
@@ -74,6 +74,10 @@ def test_observations_of_chosen_rows_are_those_rows_observations(name):
     out = np.full((3, 11, *observations.shape[1:]), 7, np.uint8)
     assert expand_rows(both, rows, out) is out
     assert np.array_equal(out, observations[rows])
+    strided = np.zeros((*out.shape[:-1], 52), np.uint8)[..., ::2]  # not C-contiguous
+    assert np.array_equal(expand_rows(both, rows, strided), observations[rows])
+    monkeypatch.setattr("ahtbench.native.load", lambda source: None)  # no compiler
+    assert np.array_equal(expand_rows(both, rows, np.zeros_like(out)), observations[rows])
     with pytest.raises(IndexError):
         expand_rows(both, np.array([32]), out[0, :1])
     with pytest.raises(ValueError):

@@ -166,7 +166,8 @@ def expand_rows(codes: np.ndarray, rows: np.ndarray, out: np.ndarray) -> np.ndar
         raise IndexError(f"rows must lie in [0, {len(codes)})")
     lib = native.load(_C_SOURCE)
     if lib is None or not (codes.flags.c_contiguous and out.flags.c_contiguous):
-        np.take(table, codes[rows], axis=0, out=out.reshape(*rows.shape, n_cells, -1), mode="clip")
+        looked_up = np.take(table, codes[rows], axis=0, mode="clip")
+        np.copyto(out, looked_up.reshape(out.shape))
         return out
     rows = np.ascontiguousarray(rows, np.int64)
     lib.expand_rows(
