@@ -7,6 +7,9 @@ inputs; where they differ in one bit (another BLAS, another CPU), where the C fi
 built, or for a batch below `MIN_ROWS` (where MKL takes another path), it runs the torch module
 it was given, so its results are torch's everywhere. Weights are copied once: use it for frozen
 networks (checkpoints), never for one still training.
+
+`sample_softmax` draws the players' actions from their logits (`nets.sample_actions`) in the
+same file, with numpy's arithmetic, where a probe finds numpy's actions.
 """
 
 from __future__ import annotations
