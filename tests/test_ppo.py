@@ -318,6 +318,27 @@ def _adam_steps(shards_per_step=2, steps=5, resume_at=None):
     return pop
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_the_rollout_in_c_plays_what_the_step_loop_plays(monkeypatch, threads):
+    """kernels.rollout's games, actions and rewards, through a whole training run of two
+    members whose rollouts cross an episode's end (96-step rollouts, 400-step episodes)."""
+    if not kernels.can_roll_out(LAYOUTS["cramped_room"]):
+        pytest.skip(kernels.status())
+    config = PPOConfig(env_steps=32 * 96 * 5, games=32, rollout_steps=96, epochs=1, minibatches=2)
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        in_c = train(config, members=2)
+        monkeypatch.setattr(kernels, "can_roll_out", lambda layout: False)
+        step_loop = train(config, members=2)
+    finally:
+        torch.set_num_threads(before)
+    assert [r["episodes"] for r in in_c.curve] == [0, 0, 0, 0, 64]
+    untimed = [repr({**r, "seconds": None}) for r in in_c.curve]  # repr: nan equals nan
+    assert untimed == [repr({**r, "seconds": None}) for r in step_loop.curve]
+    assert torch.equal(in_c.net.flat, step_loop.net.flat)
+
+
 def test_the_kernels_optimiser_step_equals_torchs(monkeypatch):
     c, t = _both_paths(monkeypatch, _adam_steps)
     torch.testing.assert_close(c.flat, t.flat, atol=1e-6, rtol=1e-5)

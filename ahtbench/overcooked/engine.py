@@ -410,6 +410,16 @@ def _c_step(lib, state: State, a: np.ndarray) -> tuple[State, np.ndarray, np.nda
     return State(state.layout, pos, facing, held, cells, time), reward, shaped, done
 
 
+def c_step(layout: Layout) -> tuple[int, ctypes.Structure] | None:
+    """engine.c's `step` for other C code to call: its address and the layout's rules (pass
+    a pointer to them as its first argument; keep the struct alive), or None where the C path
+    cannot be built."""
+    lib = native.load(_C_SOURCE)
+    if lib is None:
+        return None
+    return ctypes.cast(lib.step, ctypes.c_void_p).value, _c_rules(layout)[0]
+
+
 def _plate_pickup_useful(cells: np.ndarray, held: np.ndarray, pot_cells: np.ndarray) -> np.ndarray:
     """JaxMARL's condition for the plate-pickup bonus, on the map before the pickup:
     no plate on any counter, and fewer plates in hands than non-empty pots."""

@@ -31,6 +31,7 @@ table lookup per cell: the state's cell code, or for the two player cells a code
 
 from __future__ import annotations
 
+import ctypes
 import functools
 from ctypes import c_long
 from pathlib import Path
@@ -108,6 +109,17 @@ def encoding_table() -> np.ndarray:
 
 
 N_CODES = 2 * _N_CODES
+
+
+def c_cell_codes() -> tuple[int, tuple[int, ...]] | None:
+    """observe.c's `cell_codes` for other C code to call: its address and the arguments it takes
+    after the state (horizon, urgency steps, urgency offset, player code, items, other player's
+    offset), or None where the C path cannot be built."""
+    lib = native.load(_C_SOURCE)
+    if lib is None:
+        return None
+    address = ctypes.cast(lib.cell_codes, ctypes.c_void_p).value
+    return address, (HORIZON, URGENCY_STEPS, _N_CODES, _PLAYER, len(Item), 4 * len(Item))
 
 
 def cell_codes(state: State) -> np.ndarray:

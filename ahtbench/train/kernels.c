@@ -402,32 +402,57 @@ static int block_layout(const Net *net, int n, float *mem, Block *b) {
 
 #define BLOCK 128 /* samples per block: a block's activations stay in the core's cache */
 
+/* Member k's weights as the forward pass reads them: the output layers padded (heads: w (2, hL,
+ * HEAD) then b (2, HEAD)) and the first layer's base and urgency terms (2h0 each). */
+typedef struct {
+    float *head_w, *head_b, *base, *urgency;
+} MemberTerms;
+
+static size_t member_terms_floats(const Net *net) {
+    return 2 * (size_t)net->widths[net->n_layers - 1] * HEAD + 2 * HEAD + 4 * (size_t)net->widths[0];
+}
+
+static MemberTerms member_terms(const Net *net, int k, float *mem) {
+    int hl = net->widths[net->n_layers - 1], h2 = 2 * net->widths[0];
+    MemberTerms m = {mem, mem + 2 * hl * HEAD, mem + 2 * hl * HEAD + 2 * HEAD, NULL};
+    m.urgency = m.base + h2;
+    padded_heads(net, k, m.head_w, m.head_b);
+    first_layer_terms(net, k, m.base, m.urgency);
+    return m;
+}
+
+/* Logits (n, A) and values (n) of n <= BLOCK samples of member k, codes (n, HW); blk is a block
+ * layout for BLOCK samples. Each sample's result depends on its codes only, not on which
+ * samples share its block. */
+static void forward_block(const Net *net, int k, int n, const int64_t *codes, const MemberTerms *m,
+                          const Block *blk, float *logits, float *values) {
+    int hl = net->widths[net->n_layers - 1], A = net->n_actions;
+    first_layer(net, k, codes, n, m->base, m->urgency, blk->acts[0][0]);
+    for (int side = 0; side < 2; side++)
+        tower_forward(net, side, k, n, blk->acts[side], blk->ld[side], m->head_w + side * hl * HEAD,
+                      m->head_b + side * HEAD, blk->out[side]);
+    for (int s = 0; s < n; s++) {
+        memcpy(logits + (long)s * A, blk->out[0] + s * HEAD, A * sizeof(float));
+        values[s] = blk->out[1][s * HEAD];
+    }
+}
+
 /* Logits and values of samples [begin, end) of each member (see forward). */
 static int forward_range(const Net *net, int N, int begin, int end, const int64_t *codes,
                          float *logits, float *values) {
-    int hl = net->widths[net->n_layers - 1], A = net->n_actions;
     Block blk;
-    if (A > HEAD || block_layout(net, BLOCK, NULL, &blk)) return -1;
-    int h2 = 2 * net->widths[0];
-    size_t heads = 2 * (size_t)hl * HEAD + 2 * HEAD;
-    float *mem = get_scratch(blk.floats + heads + 2 * h2);
+    if (net->n_actions > HEAD || block_layout(net, BLOCK, NULL, &blk)) return -1;
+    size_t terms = member_terms_floats(net);
+    float *mem = get_scratch(blk.floats + terms);
     if (!mem) return -1;
-    block_layout(net, BLOCK, mem + heads + 2 * h2, &blk);
-    float *head_w = mem, *head_b = mem + 2 * hl * HEAD, *base = mem + heads, *urgency = base + h2;
+    block_layout(net, BLOCK, mem + terms, &blk);
     for (int k = 0; k < net->K; k++) {
-        padded_heads(net, k, head_w, head_b);
-        first_layer_terms(net, k, base, urgency);
+        MemberTerms m = member_terms(net, k, mem);
         for (int s0 = begin; s0 < end; s0 += BLOCK) {
             int n = end - s0 < BLOCK ? end - s0 : BLOCK;
             long at = (long)k * N + s0;
-            first_layer(net, k, codes + at * net->HW, n, base, urgency, blk.acts[0][0]);
-            for (int side = 0; side < 2; side++)
-                tower_forward(net, side, k, n, blk.acts[side], blk.ld[side], head_w + side * hl * HEAD,
-                              head_b + side * HEAD, blk.out[side]);
-            for (int s = 0; s < n; s++) {
-                memcpy(logits + (at + s) * A, blk.out[0] + s * HEAD, A * sizeof(float));
-                values[at + s] = blk.out[1][s * HEAD];
-            }
+            forward_block(net, k, n, codes + at * net->HW, &m, &blk, logits + at * net->n_actions,
+                          values + at);
         }
     }
     return 0;
@@ -491,6 +516,123 @@ int forward(const Net *net, int N, const int64_t *codes, float *logits, float *v
     job.n_parts = parts < 1 ? 1 : parts < n_threads ? parts : n_threads;
     if (job.n_parts > N) job.n_parts = N > 0 ? N : 1;
     run_parallel(forward_part, &job, job.n_parts);
+    return job.failed ? -1 : 0;
+}
+
+/* The game's C functions (engine.c's step, observe.c's cell_codes), handed over by pointer so
+ * that the rules live in one place, and what they take besides the state. */
+typedef void (*StepFn)(const void *rules, long n, const int64_t *pos, const int64_t *facing,
+                       const int64_t *held, const uint8_t *cells, const int64_t *time,
+                       const int64_t *actions, int64_t *new_pos, int64_t *new_facing,
+                       int64_t *new_held, uint8_t *new_cells, int64_t *new_time, float *reward,
+                       float *shaped, uint8_t *done);
+typedef void (*CodesFn)(long n, int n_cells, const int64_t *pos, const int64_t *facing,
+                        const int64_t *held, const uint8_t *cells, const int64_t *time, int horizon,
+                        int urgency_steps, int urgent, int player, int n_items, int other,
+                        int64_t *codes);
+
+typedef struct {
+    StepFn step;
+    CodesFn cell_codes;
+    const void *rules;
+    int horizon, urgency_steps, urgent, player, n_items, other;
+} Game;
+
+/* n_games games' state, (n, 2) pos, facing and held, (n, HW) cells and (n) time. */
+typedef struct {
+    int64_t *pos, *facing, *held;
+    uint8_t *cells;
+    int64_t *time;
+} Games;
+
+typedef struct {
+    const Net *net;
+    const Game *game;
+    Games state[2]; /* the state in state[0]; each step writes the other one */
+    int T, g, n_parts;
+    const float *u;        /* (T, K, 2g, A) uniform draws */
+    int64_t *obs, *act;    /* (T, K, 2g, HW) codes seen, (T, K, 2g) actions */
+    float *logp, *value;   /* (T, K, 2g) */
+    float *reward, *shaped; /* (T, K*g), (T, K*g, 2) */
+    int failed;
+} RolloutJob;
+
+/* Part p plays games [j0, j1) of every member for all T steps: no part waits for another. */
+static void rollout_part(void *job_ptr, int part) {
+    RolloutJob *job = job_ptr;
+    const Net *net = job->net;
+    const Game *game = job->game;
+    int K = net->K, g = job->g, HW = net->HW, A = net->n_actions, T = job->T;
+    int j0 = (int)((long)g * part / job->n_parts), j1 = (int)((long)g * (part + 1) / job->n_parts);
+    int nb = j1 - j0;
+    if (nb <= 0) return;
+    Block blk;
+    if (A > HEAD || block_layout(net, BLOCK, NULL, &blk)) {
+        job->failed = 1;
+        return;
+    }
+    size_t terms = member_terms_floats(net);
+    size_t floats = blk.floats + K * terms + (size_t)BLOCK * (A + 1);
+    floats += floats % 2; /* the int64 arrays after the floats stay aligned */
+    size_t ints = (size_t)nb * (2 * HW + 2) + nb; /* codes (2, nb, HW), joint (nb, 2), done */
+    float *mem = malloc(floats * sizeof(float) + ints * sizeof(int64_t));
+    if (!mem) {
+        job->failed = 1;
+        return;
+    }
+    block_layout(net, BLOCK, mem, &blk);
+    float *logits = mem + blk.floats, *values = logits + (size_t)BLOCK * A;
+    float *terms_mem = values + BLOCK;
+    int64_t *codes = (int64_t *)(mem + floats), *joint = codes + (size_t)2 * nb * HW;
+    uint8_t *done = (uint8_t *)(joint + 2 * nb);
+    MemberTerms m[K];
+    for (int k = 0; k < K; k++) m[k] = member_terms(net, k, terms_mem + k * terms);
+    long n_games = (long)K * g, per_step = 2L * g * K;
+    for (int t = 0; t < T; t++) {
+        const Games *cur = &job->state[t % 2], *next = &job->state[(t + 1) % 2];
+        for (int k = 0; k < K; k++) {
+            long b0 = (long)k * g + j0;
+            game->cell_codes(nb, HW, cur->pos + 2 * b0, cur->facing + 2 * b0, cur->held + 2 * b0,
+                             cur->cells + b0 * HW, cur->time + b0, game->horizon,
+                             game->urgency_steps, game->urgent, game->player, game->n_items,
+                             game->other, codes);
+            for (int seat = 0; seat < 2; seat++) {
+                /* this seat's samples are contiguous in the member's 2g: seat * g + j */
+                long at = t * per_step + (long)k * 2 * g + (long)seat * g + j0;
+                const int64_t *c = codes + (size_t)seat * nb * HW;
+                memcpy(job->obs + at * HW, c, (size_t)nb * HW * sizeof(int64_t));
+                for (int s0 = 0; s0 < nb; s0 += BLOCK) {
+                    int n = nb - s0 < BLOCK ? nb - s0 : BLOCK;
+                    forward_block(net, k, n, c + (size_t)s0 * HW, &m[k], &blk, logits, values);
+                    sample(n, A, logits, job->u + (at + s0) * A, job->act + at + s0,
+                           job->logp + at + s0);
+                    memcpy(job->value + at + s0, values, n * sizeof(float));
+                }
+                for (int j = 0; j < nb; j++) joint[2 * j + seat] = job->act[at + j];
+            }
+            long r = t * n_games + b0;
+            game->step(game->rules, nb, cur->pos + 2 * b0, cur->facing + 2 * b0, cur->held + 2 * b0,
+                       cur->cells + b0 * HW, cur->time + b0, joint, next->pos + 2 * b0,
+                       next->facing + 2 * b0, next->held + 2 * b0, next->cells + b0 * HW,
+                       next->time + b0, job->reward + r, job->shaped + 2 * r, done);
+        }
+    }
+    free(mem);
+}
+
+/* T self-play steps of K * g games, member k playing both seats of games [k*g, (k+1)*g): each
+ * step the members' forward pass on both seats' codes, Gumbel-max actions from the draws u, and
+ * one engine step. The games are split over up to n_threads threads, each playing its own games
+ * for all T steps. state[0] holds the state on entry; on exit the state is in state[T % 2].
+ * Returns 0, or -1 if out of memory or the shape is unsupported. */
+int rollout(const Net *net, const Game *game, const Games *state, int T, int g, const float *u,
+            int64_t *obs, int64_t *act, float *logp, float *value, float *reward, float *shaped,
+            int n_threads) {
+    RolloutJob job = {net, game, {state[0], state[1]}, T, g, 1, u, obs, act, logp, value, reward,
+                      shaped, 0};
+    int parts = g / 16; /* fewer games a part cost more to hand over than they save */
+    job.n_parts = parts < 1 ? 1 : parts < n_threads ? parts : n_threads;
+    run_parallel(rollout_part, &job, job.n_parts);
     return job.failed ? -1 : 0;
 }
 

@@ -16,6 +16,8 @@ import numpy as np
 import torch
 
 from ahtbench import native
+from ahtbench.overcooked import engine
+from ahtbench.overcooked.observe import c_cell_codes
 
 SOURCE = Path(__file__).with_name("kernels.c")
 
@@ -45,6 +47,18 @@ class _Batch(ctypes.Structure):
     ]
 
 
+class _Game(ctypes.Structure):
+    _fields_ = [
+        *((name, c_void_p) for name in ("step", "cell_codes", "rules")),
+        *((name, c_int) for name in ("horizon", "urgency_steps", "urgent", "player", "n_items")),
+        ("other", c_int),
+    ]
+
+
+class _Games(ctypes.Structure):
+    _fields_ = [(name, c_void_p) for name in ("pos", "facing", "held", "cells", "time")]
+
+
 class _Grads(ctypes.Structure):
     _fields_ = [
         ("w_in", c_void_p),
@@ -66,6 +80,9 @@ def library() -> ctypes.CDLL | None:
     lib.set_threads.restype = c_int
     lib.forward.argtypes = [POINTER(_Net), c_int, *[c_void_p] * 6, c_int]
     lib.forward.restype = c_int
+    lib.rollout.argtypes = [POINTER(_Net), POINTER(_Game), POINTER(_Games), c_int, c_int]
+    lib.rollout.argtypes += [*[c_void_p] * 7, c_int]
+    lib.rollout.restype = c_int
     lib.ppo_grads.argtypes = [POINTER(_Net), POINTER(_Batch), c_int, POINTER(_Grads)]
     lib.ppo_grads.argtypes += [c_float] * 3
     lib.ppo_grads.restype = c_int
@@ -185,6 +202,53 @@ def forward(net, codes: torch.Tensor, u: torch.Tensor | None = None):
     args = [x.data_ptr() if x is not None else None for x in (logits, values, u, action, logp)]
     _check(library().forward(view.net, n, codes.data_ptr(), *args, _threads), "forward")
     return (logits, values) if u is None else (logits, values, action, logp)
+
+
+@functools.cache
+def _game(layout) -> tuple[_Game, object] | None:
+    """kernels.c's Game for a layout (and the rules it points to), or None where engine.c or
+    observe.c cannot be built."""
+    step, codes = engine.c_step(layout), c_cell_codes()
+    if step is None or codes is None:
+        return None
+    (step_fn, rules), (codes_fn, constants) = step, codes
+    return _Game(step_fn, codes_fn, ctypes.addressof(rules), *constants), rules
+
+
+def can_roll_out(layout) -> bool:
+    """Whether `rollout` runs for this layout: the kernels, engine.c and observe.c all built."""
+    return library() is not None and _game(layout) is not None
+
+
+def rollout(net, state, u, obs, act, logp, value):
+    """T self-play steps of K * g games in C (kernels.c's rollout), member k playing both seats of
+    games [k*g, (k+1)*g), as ppo._train's loop plays them: from `state` (an engine.State), with
+    uniform draws u (T, K, 2g, A) for the Gumbel-max actions. Writes the codes seen, actions,
+    their log-probabilities and values into obs (T, K, 2g, HW), act, logp and value (T, K, 2g),
+    contiguous tensors. Returns the new state, rewards (T, K*g) and shaped rewards
+    (T, K*g, 2)."""
+    game, _ = _game(state.layout)
+    t, k, two_g, _ = u.shape
+    n = state.n_games
+    assert n == k * two_g // 2 and all(x.is_contiguous() for x in (u, obs, act, logp, value))
+    arrays = (state.pos, state.facing, state.held, state.cells, state.time)
+    dtypes = (np.int64, np.int64, np.int64, np.uint8, np.int64)
+    # Two fresh copies (a State's arrays are never changed): the state and the next one.
+    buffers = [
+        [np.array(x, d, order="C") for x, d in zip(arrays, dtypes, strict=True)] for _ in range(2)
+    ]
+    games = (_Games * 2)(*(_Games(*(x.ctypes.data for x in b)) for b in buffers))
+    reward, shaped = np.empty((t, n), np.float32), np.empty((t, n, 2), np.float32)
+    tensors = (u, obs, act, logp, value)
+    _check(
+        library().rollout(
+            _view(net).net, game, games, t, two_g // 2, *(x.data_ptr() for x in tensors),
+            reward.ctypes.data, shaped.ctypes.data, _threads,
+        ),
+        "rollout",
+    )  # fmt: skip
+    pos, facing, held, cells, time = buffers[t % 2]
+    return engine.State(state.layout, pos, facing, held, cells, time), reward, shaped
 
 
 def batch(samples, index: torch.Tensor) -> _Batch:

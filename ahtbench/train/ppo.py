@@ -739,6 +739,7 @@ def _train(
     n_games = k * g  # self-play: agent i plays games [i*g, (i+1)*g) in both seats
     per_agent = 2 * g if partners is None else g  # samples per agent per step
     d = layout.n_cells  # inputs are cell codes, see PopulationNet
+    n_actions = net.w_actor.shape[-1]
     t_steps = config.rollout_steps
     obs_buf = torch.zeros((t_steps, k, per_agent, d), dtype=torch.int64)
     act_buf = torch.zeros((t_steps, k, per_agent), dtype=torch.int64)
@@ -808,35 +809,58 @@ def _train(
         shaped_weight = max(0.0, 1.0 - progress / config.shaped_reward_fraction)
         finished: list[float] = []
 
-        # Rollout: t_steps joint steps of every game.
+        # Rollout: t_steps joint steps of every game; in C where it can run (self-play), in
+        # segments that end where the episodes do.
+        in_c = partners is None and kernels.can_roll_out(layout)
         pre = net.precompute() if kernels.library() is None else None  # the torch code's tables
-        for t in range(t_steps):
-            x = torch.from_numpy(learner_view(obs))
-            obs_buf[t] = x
-            action, logp, value = net.act(x, gen, pre)
-            act_buf[t], logp_buf[t], val_buf[t] = action, logp, value
-            a = action.numpy()
-            if partners is None:
-                joint = a.reshape(k, 2, g).transpose(1, 0, 2).reshape(2, n_games).T
-            else:
-                joint = np.empty((n_games, 2), np.int64)
-                joint[games, learner_seat] = a[0]
-                joint[games, 1 - learner_seat] = _partner_actions(
-                    partners, obs[1 - learner_seat, games], partner_games, partner_speed, gen
+        # The same draws as net.act's, one step after another, taken at once.
+        u = torch.rand((t_steps, k, per_agent, n_actions), generator=gen) if in_c else None
+        t = 0
+        while t < t_steps:
+            if in_c:
+                steps = min(t_steps - t, engine.HORIZON - int(state.time[0]))
+                part = slice(t, t + steps)
+                state, reward, shaped = kernels.rollout(
+                    net, state, u[part], obs_buf[part], act_buf[part], logp_buf[part], val_buf[part]
                 )
-            state, reward, shaped, done = engine.step(state, joint)
-            episode_return += reward
-            if partners is None:
-                r = reward[None, :] + shaped_weight * shaped.T  # (2, K*g)
-                rew_buf[t] = torch.from_numpy(
-                    r.reshape(2, k, g).transpose(1, 0, 2).reshape(k, 2 * g)
+                for r in reward:
+                    episode_return += r
+                r = reward[:, None, :] + shaped_weight * shaped.transpose(0, 2, 1)  # (steps, 2, Kg)
+                rew_buf[part] = torch.from_numpy(
+                    r.reshape(steps, 2, k, g).transpose(0, 2, 1, 3).reshape(steps, k, 2 * g)
                 )
-                done_buf[t] = bool(done[0])
+                ended = bool(state.time[0] >= engine.HORIZON)
+                done_buf[part] = 0.0
+                done_buf[t + steps - 1] = ended
             else:
-                r = reward + shaped_weight * shaped[games, learner_seat]
-                rew_buf[t] = torch.from_numpy(r[None].astype(np.float32))
+                steps = 1
+                x = torch.from_numpy(learner_view(obs))
+                obs_buf[t] = x
+                action, logp, value = net.act(x, gen, pre)
+                act_buf[t], logp_buf[t], val_buf[t] = action, logp, value
+                a = action.numpy()
+                if partners is None:
+                    joint = a.reshape(k, 2, g).transpose(1, 0, 2).reshape(2, n_games).T
+                else:
+                    joint = np.empty((n_games, 2), np.int64)
+                    joint[games, learner_seat] = a[0]
+                    joint[games, 1 - learner_seat] = _partner_actions(
+                        partners, obs[1 - learner_seat, games], partner_games, partner_speed, gen
+                    )
+                state, reward, shaped, done = engine.step(state, joint)
+                episode_return += reward
+                if partners is None:
+                    r = reward[None, :] + shaped_weight * shaped.T  # (2, K*g)
+                    rew_buf[t] = torch.from_numpy(
+                        r.reshape(2, k, g).transpose(1, 0, 2).reshape(k, 2 * g)
+                    )
+                else:
+                    r = reward + shaped_weight * shaped[games, learner_seat]
+                    rew_buf[t] = torch.from_numpy(r[None].astype(np.float32))
                 done_buf[t] = bool(done[0])
-            if done[0]:  # every game ends at step 400 together
+                ended = bool(done[0])
+            t += steps
+            if ended:  # every game ends at step 400 together
                 finished.extend(episode_return.tolist())
                 if partners is None:
                     member_return = episode_return.reshape(k, g).mean(1)
@@ -848,7 +872,7 @@ def _train(
                     partner_games = rng.permutation(n_games)
                     partners.reset_agents(n_games, rng)
             obs = cell_codes(state)
-            env_steps += g  # per agent
+            env_steps += g * steps  # per agent
         with torch.no_grad():
             val_buf[t_steps] = net(torch.from_numpy(learner_view(obs)), pre)[1]
 
