@@ -135,6 +135,25 @@ static inline void add_row(float *dst, const float *src, int n) {
     for (; j < n; j++) dst[j] += src[j];
 }
 
+/* dst[j] += sum over rows s < n of src[s * ld + j], for j < width: the sums are kept in
+ * registers, 64 columns at a time (adding row by row into dst would wait on each store). */
+static void add_column_sums(float *dst, const float *src, int n, int width, long ld) {
+    int j0 = 0;
+    for (; j0 + 8 <= width; j0 += 64) {
+        int v_n = (width - j0) / 8 < 8 ? (width - j0) / 8 : 8;
+        v8 acc[8] = {{0}};
+        for (int s = 0; s < n; s++)
+            for (int v = 0; v < v_n; v++) acc[v] += load8(src + s * ld + j0 + 8 * v);
+        for (int v = 0; v < v_n; v++) store8(dst + j0 + 8 * v, load8(dst + j0 + 8 * v) + acc[v]);
+        if (v_n < 8) {
+            j0 += 8 * v_n;
+            break;
+        }
+    }
+    for (int j = j0; j < width; j++)
+        for (int s = 0; s < n; s++) dst[j] += src[s * ld + j];
+}
+
 /* g *= 1 - y^2: the gradient through y = tanh(x). */
 static void tanh_backward(float *g, const float *y, long n) {
     for (long i = 0; i < n; i++) g[i] *= 1.0f - y[i] * y[i];
@@ -340,6 +359,71 @@ static void first_layer(const Net *net, int k, const int64_t *codes, int n, cons
         FOR_CHANGED(net, c, urgent, axpy(x_s, diff, w + row * h2, h2);)
     }
     tanh_inplace(x, (long)n * h2);
+}
+
+/* The update's first layer, per (cell, code) instead of per (cell, channel): within one
+ * minibatch the weights are fixed, so each changed cell's code q = cell * n_plain + code gets a
+ * slot holding D[q], the sum over its differing channels of diff times the weights' row, once;
+ * a sample then adds one row per changed cell, and its gradient goes to one row per changed
+ * cell, dD[q], which becomes the weights' gradient once per minibatch (slots_to_grads). */
+typedef struct {
+    int32_t *of;    /* (HW * n_plain) q's slot, or -1 */
+    int32_t *q;     /* (slots) the q of each slot */
+    float *rows;    /* (slots, 2h0) D */
+    float *grads;   /* (slots, 2h0) dD */
+    int n;
+} Slots;
+
+/* The first layer for n samples of member k (weights w): x (n, 2h0), tanh of the
+ * pre-activation; each sample's slots go to used (n, 1 + HW): their count, then the slots. */
+static void first_layer_slots(const Net *net, const float *w, const int64_t *codes, int n,
+                              const float *base, const float *urgency, Slots *sl, int32_t *used,
+                              float *x) {
+    int h2 = 2 * net->widths[0], hw = net->HW;
+    for (int s = 0; s < n; s++) {
+        const int64_t *c = codes + (long)s * hw;
+        float *x_s = x + (long)s * h2;
+        int32_t *u = used + (long)s * (hw + 1), count = 0;
+        int urgent = c[0] >= net->n_plain; /* on in every cell or in none */
+        memcpy(x_s, base, h2 * sizeof(float));
+        if (urgent) add_row(x_s, urgency, h2);
+        for (int cell = 0; cell < hw; cell++) {
+            int64_t code = c[cell] - (urgent ? net->n_plain : 0);
+            if (code == net->base[cell]) continue;
+            long q = (long)cell * net->n_plain + code;
+            int slot = sl->of[q];
+            if (slot < 0) {
+                slot = sl->of[q] = sl->n++;
+                sl->q[slot] = (int32_t)q;
+                float *d = sl->rows + (long)slot * h2;
+                memset(d, 0, h2 * sizeof(float));
+                memset(sl->grads + (long)slot * h2, 0, h2 * sizeof(float));
+                for (int e = net->diff_start[q]; e < net->diff_start[q + 1]; e++)
+                    axpy(d, net->diff_val[e], w + (long)net->diff_row[e] * h2, h2);
+            }
+            add_row(x_s, sl->rows + (long)slot * h2, h2);
+            u[1 + count++] = slot;
+        }
+        u[0] = count;
+    }
+    tanh_inplace(x, (long)n * h2);
+}
+
+/* The slots' gradients into the first layer's weights (g_w, marking the rows touched), and the
+ * slots emptied. */
+static void slots_to_grads(const Net *net, Slots *sl, float *g_w, uint8_t *touched) {
+    int h2 = 2 * net->widths[0];
+    for (int slot = 0; slot < sl->n; slot++) {
+        int32_t q = sl->q[slot];
+        const float *g = sl->grads + (long)slot * h2;
+        for (int e = net->diff_start[q]; e < net->diff_start[q + 1]; e++) {
+            long row = net->diff_row[e];
+            axpy(g_w + row * h2, net->diff_val[e], g, h2);
+            touched[row] = 1;
+        }
+        sl->of[q] = -1;
+    }
+    sl->n = 0;
 }
 
 /* The deeper layers of one side (0 actor, 1 critic) of member k for n samples: acts[i] (n,
@@ -686,11 +770,11 @@ static void loss_grad(int n, int A, float *const *out, const int64_t *act, const
         float top = l[0];
         for (int a = 1; a < A; a++) top = l[a] > top ? l[a] : top;
         float z = 0.0f, logp[HEAD], p[HEAD];
-        for (int a = 0; a < A; a++) z += expf(l[a] - top);
-        float lz = logf(z), entropy = 0.0f;
+        for (int a = 0; a < A; a++) z += p[a] = expf(l[a] - top);
+        float lz = logf(z), inv_z = 1.0f / z, entropy = 0.0f;
         for (int a = 0; a < A; a++) {
             logp[a] = l[a] - top - lz;
-            p[a] = expf(logp[a]);
+            p[a] *= inv_z;
             entropy -= p[a] * logp[a];
         }
         float ratio = expf(logp[act[s]] - logp_old[s]);
@@ -730,8 +814,12 @@ static int ppo_grads_range(const Net *net, const Batch *batch, int begin, int en
     if (A > HEAD || block_layout(net, BLOCK, NULL, &blk)) return -1;
     int wmax = max_width(net);
     size_t heads = 4 * (size_t)hl * HEAD + 4 * HEAD;
-    size_t extra = heads + 2 * (size_t)BLOCK * wmax + (size_t)(wmax + HEAD) * (wmax + HEAD) + 3 * h2;
+    size_t transposed = 2 * (size_t)hl * HEAD; /* member k's weights transposed, see below */
+    for (int i = 0; i + 1 < L; i++) transposed += 2 * (size_t)net->widths[i] * net->widths[i + 1];
+    size_t extra = heads + 2 * (size_t)BLOCK * wmax + transposed + 3 * h2;
     extra += (size_t)BLOCK * (2 * hw + 6); /* the gathered block */
+    size_t n_q = (size_t)hw * net->n_plain;
+    extra += 2 * n_q + (size_t)BLOCK * (hw + 1) + 2 * n_q * h2; /* the slots */
     float *mem = get_scratch(blk.floats + extra);
     if (!mem) return -1;
     block_layout(net, BLOCK, mem + extra, &blk);
@@ -744,7 +832,11 @@ static int ppo_grads_range(const Net *net, const Batch *batch, int begin, int en
     float *g_head_w = head_b + 2 * HEAD, *g_head_b = g_head_w + 2 * hl * HEAD;
     float *g_a = g_head_b + 2 * HEAD, *g_b = g_a + (size_t)BLOCK * wmax;
     float *w_t = g_b + (size_t)BLOCK * wmax;
-    float *base = w_t + (size_t)(wmax + HEAD) * (wmax + HEAD), *urgency = base + h2;
+    float *base = w_t + transposed, *urgency = base + h2;
+    int32_t *used = (int32_t *)(urgency + 2 * h2);
+    Slots sl = {used + (size_t)BLOCK * (hw + 1), sl.of + n_q, (float *)(sl.q + n_q), NULL, 0};
+    sl.grads = sl.rows + n_q * h2;
+    for (size_t q = 0; q < n_q; q++) sl.of[q] = -1;
 
     for (int i = 0; i + 1 < L; i++) {
         memset(grads->w_hidden[i], 0, sizeof(float) * 2 * K * net->widths[i] * net->widths[i + 1]);
@@ -757,6 +849,24 @@ static int ppo_grads_range(const Net *net, const Batch *batch, int begin, int en
         double stats[3] = {0, 0, 0};
         padded_heads(net, k, head_w, head_b);
         first_layer_terms(net, k, base, urgency);
+        /* the weights the backward pass multiplies by, transposed once per call: per side the
+         * output layer's (HEAD, hL), then each hidden layer's (wo, wi), deepest first */
+        float *wt_side[2];
+        for (int side = 0, at = 0; side < 2; side++) {
+            float *t = wt_side[side] = w_t + at;
+            const float *hwt = head_w + side * hl * HEAD;
+            for (int i = 0; i < hl; i++)
+                for (int a = 0; a < HEAD; a++) t[a * hl + i] = hwt[i * HEAD + a];
+            t += hl * HEAD;
+            for (int i = L - 2; i >= 0; i--) {
+                int wi = net->widths[i], wo = net->widths[i + 1];
+                const float *w = net->w_hidden[i] + ((long)side * K + k) * wi * wo;
+                for (int r = 0; r < wi; r++)
+                    for (int c = 0; c < wo; c++) t[c * wi + r] = w[r * wo + c];
+                t += wi * wo;
+            }
+            at = (int)(t - w_t);
+        }
         memset(g_head_w, 0, sizeof(float) * (2 * hl * HEAD + 2 * HEAD));
         float *g_bias = grads->b_in + (long)k * h2, *g_w = grads->w_in + (long)k * hw * nc * h2;
         float *g_urg = urgency + h2;
@@ -776,7 +886,8 @@ static int ppo_grads_range(const Net *net, const Batch *batch, int begin, int en
             int n = end - s0 < BLOCK ? end - s0 : BLOCK;
             gather(batch, hw, k, s0, n, (float)mean, adv_scale, &g_blk);
             const int64_t *codes = g_blk.codes;
-            first_layer(net, k, codes, n, base, urgency, blk.acts[0][0]);
+            first_layer_slots(net, net->w_in + (long)k * hw * nc * h2, codes, n, base, urgency, &sl,
+                              used, blk.acts[0][0]);
             for (int side = 0; side < 2; side++)
                 tower_forward(net, side, k, n, blk.acts[side], blk.ld[side], head_w + side * hl * HEAD,
                               head_b + side * HEAD, blk.out[side]);
@@ -790,23 +901,18 @@ static int ppo_grads_range(const Net *net, const Batch *batch, int begin, int en
                 /* output layer: its weight gradient, then the gradient into the last layer */
                 float *gw = g_head_w + side * hl * HEAD, *gb = g_head_b + side * HEAD;
                 gemm(hl, HEAD, n, acts[L - 1], 1, ld[L - 1], blk.out[side], HEAD, gw, HEAD, NULL, 1);
-                for (int s = 0; s < n; s++)
-                    for (int a = 0; a < HEAD; a++) gb[a] += blk.out[side][s * HEAD + a];
-                const float *hwt = head_w + side * hl * HEAD;
-                for (int i = 0; i < hl; i++)
-                    for (int a = 0; a < HEAD; a++) w_t[a * hl + i] = hwt[i * HEAD + a];
-                gemm(n, hl, HEAD, blk.out[side], HEAD, 1, w_t, hl, g_a, hl, NULL, 0);
+                add_column_sums(gb, blk.out[side], n, HEAD, HEAD);
+                const float *wt = wt_side[side];
+                gemm(n, hl, HEAD, blk.out[side], HEAD, 1, wt, hl, g_a, hl, NULL, 0);
+                wt += hl * HEAD;
                 for (int i = L - 2; i >= 0; i--) {
                     int wi = net->widths[i], wo = net->widths[i + 1];
                     for (int s = 0; s < n; s++) tanh_backward(g_a + s * wo, acts[i + 1] + s * ld[i + 1], wo);
                     gemm(wi, wo, n, acts[i], 1, ld[i], g_a, wo, grads->w_hidden[i] + m * wi * wo, wo,
                          NULL, 1);
-                    float *gbh = grads->b_hidden[i] + m * wo;
-                    for (int s = 0; s < n; s++) add_row(gbh, g_a + s * wo, wo);
-                    const float *w = net->w_hidden[i] + m * wi * wo;
-                    for (int r = 0; r < wi; r++)
-                        for (int c = 0; c < wo; c++) w_t[c * wi + r] = w[r * wo + c];
-                    gemm(n, wi, wo, g_a, wo, 1, w_t, wi, g_b, wi, NULL, 0);
+                    add_column_sums(grads->b_hidden[i] + m * wo, g_a, n, wo, wo);
+                    gemm(n, wi, wo, g_a, wo, 1, wt, wi, g_b, wi, NULL, 0);
+                    wt += wi * wo;
                     float *t = g_a;
                     g_a = g_b, g_b = t;
                 }
@@ -819,15 +925,15 @@ static int ppo_grads_range(const Net *net, const Batch *batch, int begin, int en
             }
             /* first layer: blk.acts[0][0] now holds d loss / d pre-activation (n, 2h0) */
             const float *g = blk.acts[0][0];
+            add_column_sums(g_bias, g, n, h2, h2);
             for (int s = 0; s < n; s++) {
                 const float *gs = g + (long)s * h2;
-                const int64_t *c = codes + (long)s * hw;
-                int urgent = c[0] >= net->n_plain;
-                add_row(g_bias, gs, h2);
-                if (urgent) add_row(g_urg, gs, h2);
-                FOR_CHANGED(net, c, urgent, axpy(g_w + row * h2, diff, gs, h2); touched[row] = 1;)
+                const int32_t *u = used + (long)s * (hw + 1);
+                if (codes[(long)s * hw] >= net->n_plain) add_row(g_urg, gs, h2);
+                for (int i = 1; i <= u[0]; i++) add_row(sl.grads + (long)u[i] * h2, gs, h2);
             }
         }
+        slots_to_grads(net, &sl, g_w, touched);
         /* what every sample's base codes and urgency gave */
         for (int cell = 0; cell < hw; cell++) {
             const float *t = net->table + net->base[cell] * nc;
