@@ -339,6 +339,53 @@ def test_the_rollout_in_c_plays_what_the_step_loop_plays(monkeypatch, threads):
     assert torch.equal(in_c.net.flat, step_loop.net.flat)
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_one_call_update_takes_the_minibatch_steps_one_by_one(monkeypatch, threads):
+    """kernels.ppo_update against _minibatch_grads and _Adam.step per minibatch: the same
+    weights (bit for bit on one thread; two threads sum the gradient norms in two parts)."""
+    if kernels.library() is None:
+        pytest.skip(kernels.status())
+    monkeypatch.setattr(ppo, "MIN_PART_C", 64)
+    layout, config = LAYOUTS["counter_circuit"], PPOConfig(layout="counter_circuit")
+    s = late_state("counter_circuit", n=150)
+    codes = torch.from_numpy(cell_codes(s).reshape(2, 150, -1))
+    gen = torch.Generator().manual_seed(0)
+    order = torch.stack([torch.randperm(150, generator=gen) for _ in range(2)])
+    kernels.set_threads(threads)
+
+    def fresh():
+        pop = PopulationNet(
+            nets.PolicyConfig(observation_shape(layout)), [3, 4], engine.rules(layout).initial_cells
+        )
+        return pop, [pop] + [pop.grad_shard() for _ in range(threads - 1)], ppo._Adam(pop)
+
+    pop, shards, adam = fresh()
+    logits, value = pop(codes)
+    act = torch.randint(0, 6, (2, 150), generator=gen)
+    logp = torch.log_softmax(logits, -1).gather(-1, act[..., None])[..., 0]
+    noise = [torch.randn(2, 150, generator=gen) for _ in range(3)]
+    samples = Minibatch(codes, act, logp + 0.3 * noise[0], noise[1], value + noise[2], value)
+    stats = kernels.ppo_update(shards, samples, order, 64, ppo.MIN_PART_C, config, adam, 1e-3)
+    one_call, steps = pop.flat.clone(), adam.steps
+
+    pop, shards, adam = fresh()
+    expected = torch.zeros(3)
+    for epoch in order:
+        for idx in epoch.split(64):  # 64, 64 and 22 samples: the last on one thread
+            part_stats, used = _minibatch_grads(shards, None, samples, idx, config)
+            expected += part_stats.mean(1)
+            adam.step(1e-3, config.max_grad_norm, used)
+    assert steps == adam.steps == 6
+    torch.testing.assert_close(stats, expected)
+    if threads == 1:
+        assert torch.equal(one_call, pop.flat)
+    else:
+        torch.testing.assert_close(one_call, pop.flat, atol=1e-6, rtol=1e-5)
+        assert not torch.equal(one_call, PopulationNet(
+            nets.PolicyConfig(observation_shape(layout)), [3, 4], engine.rules(layout).initial_cells
+        ).flat)  # fmt: skip
+
+
 def test_the_kernels_optimiser_step_equals_torchs(monkeypatch):
     c, t = _both_paths(monkeypatch, _adam_steps)
     torch.testing.assert_close(c.flat, t.flat, atol=1e-6, rtol=1e-5)

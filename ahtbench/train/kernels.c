@@ -992,40 +992,62 @@ int ppo_grads(const Net *net, const Batch *batch, int n_parts, const Grads *grad
  * len) of member `member`, runs (4, R) holding start, len, member and row. A run with row >= 0
  * is a row of the first layer, most of which no observation ever reaches: it is skipped unless
  * active[row], which is set once a shard's `touched` has it. A skipped row's gradient has always
- * been zero, so Adam would leave it and its moments unchanged. scale is (K) scratch. */
-void adam_step(int n_shards, float *const *grads, const uint8_t *const *touched, uint8_t *active,
-               int n_runs, const int64_t *runs, int K, float max_norm, float *scale, float *param,
-               float *m, float *v, float lr, float beta1, float beta2, float eps, int64_t step) {
-    const int64_t *start = runs, *len = runs + n_runs, *member = runs + 2 * n_runs,
-                  *row = runs + 3 * n_runs;
-    float *g = grads[0];
-    for (int k = 0; k < K; k++) scale[k] = 0.0f;
-    for (int r = 0; r < n_runs; r++) {
+ * been zero, so Adam would leave it and its moments unchanged.
+ *
+ * It runs in two passes over the runs, which ppo_update splits between threads: adam_sum (the
+ * shards' sum, each member's squared norm) and, once the norms are known, adam_apply. */
+typedef struct {
+    int n_shards;
+    float *const *grads;
+    const uint8_t *const *touched;
+    uint8_t *active;
+    int n_runs;
+    const int64_t *runs;
+    int K;
+    float max_norm, *param, *m, *v, lr, beta1, beta2, eps;
+} Adam;
+
+static void adam_sum(const Adam *o, int r0, int r1, float *sq) {
+    const int64_t *start = o->runs, *len = o->runs + o->n_runs, *member = o->runs + 2 * o->n_runs,
+                  *row = o->runs + 3 * o->n_runs;
+    float *g = o->grads[0];
+    for (int r = r0; r < r1; r++) {
         if (row[r] >= 0) {
-            for (int s = 0; s < n_shards; s++) active[row[r]] |= touched[s][row[r]];
-            if (!active[row[r]]) continue;
+            for (int s = 0; s < o->n_shards; s++) o->active[row[r]] |= o->touched[s][row[r]];
+            if (!o->active[row[r]]) continue;
         }
         float *restrict x = g + start[r];
         long nr = len[r], i = 0;
-        for (int s = 1; s < n_shards; s++) add_row(x, grads[s] + start[r], nr);
+        for (int s = 1; s < o->n_shards; s++) add_row(x, o->grads[s] + start[r], nr);
         v8 acc = {0};
         for (; i + 8 <= nr; i += 8) acc += load8(x + i) * load8(x + i);
-        float sq = 0.0f;
-        for (; i < nr; i++) sq += x[i] * x[i];
-        for (int j = 0; j < 8; j++) sq += acc[j];
-        scale[member[r]] += sq;
+        float q = 0.0f;
+        for (; i < nr; i++) q += x[i] * x[i];
+        for (int j = 0; j < 8; j++) q += acc[j];
+        sq[member[r]] += q;
     }
+}
+
+/* scale (K): each member's clipping factor from its squared norm sq. */
+static void clip_scales(int K, const float *sq, float max_norm, float *scale) {
     for (int k = 0; k < K; k++) {
-        float c = max_norm / (sqrtf(scale[k]) + 1e-6f);
+        float c = max_norm / (sqrtf(sq[k]) + 1e-6f);
         scale[k] = c < 1.0f ? c : 1.0f;
     }
-    double bias1 = 1.0 - pow(beta1, (double)step), bias2 = 1.0 - pow(beta2, (double)step);
-    float step_size = (float)(lr / bias1), bias2_sqrt = (float)sqrt(bias2);
-    for (int r = 0; r < n_runs; r++) {
-        if (row[r] >= 0 && !active[row[r]]) continue;
+}
+
+static void adam_apply(const Adam *o, int r0, int r1, const float *scale, int64_t step) {
+    const int64_t *start = o->runs, *len = o->runs + o->n_runs, *member = o->runs + 2 * o->n_runs,
+                  *row = o->runs + 3 * o->n_runs;
+    double bias1 = 1.0 - pow(o->beta1, (double)step), bias2 = 1.0 - pow(o->beta2, (double)step);
+    float step_size = (float)(o->lr / bias1), bias2_sqrt = (float)sqrt(bias2);
+    float beta1 = o->beta1, beta2 = o->beta2, eps = o->eps;
+    for (int r = r0; r < r1; r++) {
+        if (row[r] >= 0 && !o->active[row[r]]) continue;
         float c = scale[member[r]];
-        const float *restrict gr = g + start[r];
-        float *restrict p = param + start[r], *restrict mr = m + start[r], *restrict vr = v + start[r];
+        const float *restrict gr = o->grads[0] + start[r];
+        float *restrict p = o->param + start[r], *restrict mr = o->m + start[r];
+        float *restrict vr = o->v + start[r];
         long nr = len[r];
         for (long i = 0; i < nr; i++) {
             float gi = gr[i] * c;
@@ -1034,6 +1056,138 @@ void adam_step(int n_shards, float *const *grads, const uint8_t *const *touched,
             p[i] -= step_size * mr[i] / (sqrtf(vr[i]) / bias2_sqrt + eps);
         }
     }
+}
+
+/* One step, on the calling thread (scale: (K) scratch). */
+void adam_step(int n_shards, float *const *grads, const uint8_t *const *touched, uint8_t *active,
+               int n_runs, const int64_t *runs, int K, float max_norm, float *scale, float *param,
+               float *m, float *v, float lr, float beta1, float beta2, float eps, int64_t step) {
+    Adam o = {n_shards, grads, touched, active, n_runs, runs, K, max_norm, param, m, v, lr,
+              beta1, beta2, eps};
+    for (int k = 0; k < K; k++) scale[k] = 0.0f;
+    adam_sum(&o, 0, n_runs, scale);
+    clip_scales(K, scale, max_norm, scale);
+    adam_apply(&o, 0, n_runs, scale, step);
+}
+
+/* Threads of one job wait here for each other (n of them). */
+typedef struct {
+    atomic_int count, phase;
+} Barrier;
+
+static void barrier_wait(Barrier *b, int n) {
+    int phase = atomic_load(&b->phase);
+    if (atomic_fetch_add(&b->count, 1) == n - 1) {
+        atomic_store(&b->count, 0);
+        atomic_fetch_add(&b->phase, 1);
+        return;
+    }
+    for (int spin = 1; atomic_load(&b->phase) == phase; spin++)
+        if (spin % 64) cpu_relax();
+        else sched_yield();
+}
+
+typedef struct {
+    const Net *net;
+    Batch batch; /* its index and N are each minibatch's */
+    const int64_t *order; /* (epochs, n_samples) each epoch's permutation */
+    int epochs, size, min_part, n_threads;
+    float clip, ent_coef, vf_coef;
+    const Grads *grads;   /* one per thread */
+    Adam adam;            /* n_shards set per minibatch */
+    int64_t first_step;
+    const int *run_bounds; /* (n_threads + 1) each thread's runs */
+    float *sq;             /* (n_threads, K) */
+    float *stats;          /* (3) */
+    Barrier barrier;
+    atomic_int failed;
+} UpdateJob;
+
+static void update_part(void *job_ptr, int part) {
+    UpdateJob *job = job_ptr;
+    const Net *net = job->net;
+    int K = net->K, P = job->n_threads, n = (int)job->batch.n_samples;
+    int chunks = (n + job->size - 1) / job->size;
+    int64_t step = job->first_step;
+    float scale[K];
+    for (int e = 0; e < job->epochs; e++)
+        for (int c = 0; c < chunks; c++, step++) {
+            Batch b = job->batch;
+            b.index = job->order + (long)e * n + (long)c * job->size;
+            b.N = n - c * job->size < job->size ? n - c * job->size : job->size;
+            int parts = K * b.N / job->min_part;
+            parts = parts < 1 ? 1 : parts < P ? parts : P;
+            if (part < parts) {
+                int begin = (int)((long)b.N * part / parts), end = (int)((long)b.N * (part + 1) / parts);
+                if (!atomic_load(&job->failed) &&
+                    ppo_grads_range(net, &b, begin, end, job->clip, job->ent_coef, job->vf_coef,
+                                    &job->grads[part]))
+                    atomic_store(&job->failed, 1);
+            }
+            barrier_wait(&job->barrier, P);
+            if (atomic_load(&job->failed)) continue;
+            if (part == 0) /* the losses: each member's, summed over parts; their mean over members */
+                for (int q = 0; q < 3; q++) {
+                    float mean = 0.0f;
+                    for (int k = 0; k < K; k++) {
+                        float sum = 0.0f;
+                        for (int p = 0; p < parts; p++) sum += job->grads[p].stats[q * K + k];
+                        mean += sum;
+                    }
+                    job->stats[q] += mean / K;
+                }
+            Adam o = job->adam;
+            o.n_shards = parts;
+            float *sq = job->sq + (long)part * K;
+            for (int k = 0; k < K; k++) sq[k] = 0.0f;
+            adam_sum(&o, job->run_bounds[part], job->run_bounds[part + 1], sq);
+            barrier_wait(&job->barrier, P);
+            for (int k = 0; k < K; k++) {
+                scale[k] = 0.0f;
+                for (int p = 0; p < P; p++) scale[k] += job->sq[(long)p * K + k];
+            }
+            clip_scales(K, scale, o.max_norm, scale);
+            adam_apply(&o, job->run_bounds[part], job->run_bounds[part + 1], scale, step + 1);
+            barrier_wait(&job->barrier, P);
+        }
+}
+
+/* One PPO update: for each of the epochs, the minibatches of `size` samples in the order of its
+ * permutation (order (epochs, n_samples); the last minibatch may be smaller), each one's gradient
+ * split over up to n_threads threads (one part per min_part samples at least; part p into
+ * grads[p], whose `.grads` the adam fields' `grads` point to) and an Adam step (adam_step's),
+ * step numbers first_step + 1, ... The threads stay in one job and wait for each other between
+ * the phases. stats (3) receives the sum over minibatches of the members' mean losses. Returns
+ * 0, or -1 if out of memory or the shape is unsupported. */
+int ppo_update(const Net *net, const Batch *batch, const int64_t *order, int epochs, int size,
+               int min_part, int n_threads, const Grads *grads, float clip, float ent_coef,
+               float vf_coef, float *const *flat_grads, const uint8_t *const *touched,
+               uint8_t *active, int n_runs, const int64_t *runs, float max_norm, float *param,
+               float *m, float *v, float lr, float beta1, float beta2, float eps,
+               int64_t first_step, float *stats) {
+    int usable = pool.n_workers + 1; /* a part past the workers would wait for itself */
+    n_threads = n_threads < 1 ? 1 : n_threads > usable ? usable : n_threads;
+    int K = net->K, bounds[MAX_THREADS + 1];
+    float *sq = malloc(sizeof(float) * n_threads * K);
+    if (!sq) return -1;
+    /* each thread's runs: about the same number of weights */
+    const int64_t *len = runs + n_runs;
+    long total = 0, acc = 0;
+    for (int r = 0; r < n_runs; r++) total += len[r];
+    bounds[0] = 0;
+    for (int p = 1, r = 0; p <= n_threads; p++) {
+        while (r < n_runs && (p == n_threads || acc < total * p / n_threads)) acc += len[r++];
+        bounds[p] = r;
+    }
+    UpdateJob job = {net, *batch, order, epochs, size, min_part, n_threads, clip, ent_coef,
+                     vf_coef, grads,
+                     {0, flat_grads, touched, active, n_runs, runs, K, max_norm, param, m, v, lr,
+                      beta1, beta2, eps},
+                     first_step, bounds, sq, stats, {0, 0}, 0};
+    for (int q = 0; q < 3; q++) stats[q] = 0.0f;
+    run_parallel(update_part, &job, n_threads);
+    free(sq);
+    return atomic_load(&job.failed) ? -1 : 0;
 }
 
 /* Generalised advantage estimation, as ppo.py's loop computes it: T steps of K * per_agent

@@ -89,6 +89,10 @@ def library() -> ctypes.CDLL | None:
     lib.adam_step.argtypes = [c_int, *[c_void_p] * 3, c_int, c_void_p, c_int, c_float]
     lib.adam_step.argtypes += [*[c_void_p] * 4, *[c_float] * 4, ctypes.c_int64]
     lib.adam_step.restype = None
+    lib.ppo_update.argtypes = [POINTER(_Net), POINTER(_Batch), c_void_p, *[c_int] * 4]
+    lib.ppo_update.argtypes += [c_void_p, *[c_float] * 3, *[c_void_p] * 3, c_int, c_void_p]
+    lib.ppo_update.argtypes += [c_float, *[c_void_p] * 3, *[c_float] * 4, ctypes.c_int64, c_void_p]
+    lib.ppo_update.restype = c_int
     lib.gae.argtypes = [c_int, c_int, ctypes.c_long, *[c_void_p] * 4, c_float, c_void_p]
     lib.gae.restype = None
     return lib
@@ -285,6 +289,31 @@ def adam_step(shards, active, runs, max_norm: float, param, m, v, lr, betas, eps
         shards[0].k, max_norm, scale.data_ptr(), param.data_ptr(), m.data_ptr(), v.data_ptr(),
         lr, betas[0], betas[1], eps, step,
     )  # fmt: skip
+
+
+def ppo_update(shards, samples, order, size: int, min_part: int, config, adam, lr: float):
+    """A whole PPO update in one call (kernels.c's ppo_update): for each row of order (epochs,
+    n), its minibatches of `size` samples (torch's chunks of it), each one's gradient split over
+    the shards' threads and an Adam step of `adam` (ppo._Adam, whose step count moves on).
+    Returns the (3,) sum over minibatches of the members' mean losses."""
+    views = [_view(s) for s in shards]
+    order = order.contiguous()
+    c_batch = batch(samples, order[0])
+    stats = torch.empty(3)
+    _check(
+        library().ppo_update(
+            views[0].net, c_batch, order.data_ptr(), order.shape[0], size, min_part, len(views),
+            (_Grads * len(views))(*(v.grads for v in views)), config.clip, config.ent_coef,
+            config.vf_coef, _pointers([s.flat_grad for s in shards]),
+            _pointers([v.touched for v in views]), adam.active.data_ptr(), adam.runs.shape[1],
+            adam.runs.data_ptr(), config.max_grad_norm, shards[0].flat.data_ptr(),
+            adam.m.data_ptr(), adam.v.data_ptr(), lr, *adam.betas, adam.eps, adam.steps,
+            stats.data_ptr(),
+        ),
+        "ppo_update",
+    )  # fmt: skip
+    adam.steps += order.shape[0] * -(-order.shape[1] // size)
+    return stats
 
 
 def gae(reward, done, value, gamma, lam: float) -> torch.Tensor:

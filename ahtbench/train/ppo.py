@@ -887,13 +887,20 @@ def _train(
                 for x in (obs_buf, act_buf, logp_buf, adv, ret, val_buf[:t_steps])
             )
         )
-        stats = torch.zeros(3)
-        for _ in range(config.epochs):
-            order = torch.randperm(n, generator=gen)
-            for idx in order.chunk(config.minibatches):
-                part_stats, used = _minibatch_grads(shards, pool, samples, idx, config)
-                stats += part_stats.mean(1)
-                optimizer.step(lr, config.max_grad_norm, used)
+        if kernels.library() is not None:  # every minibatch in one call, its threads kept
+            order = torch.stack([torch.randperm(n, generator=gen) for _ in range(config.epochs)])
+            size = -(-n // config.minibatches)  # torch.chunk's
+            stats = kernels.ppo_update(
+                shards, samples, order, size, MIN_PART_C, config, optimizer, lr
+            )
+        else:
+            stats = torch.zeros(3)
+            for _ in range(config.epochs):
+                order = torch.randperm(n, generator=gen)
+                for idx in order.chunk(config.minibatches):
+                    part_stats, used = _minibatch_grads(shards, pool, samples, idx, config)
+                    stats += part_stats.mean(1)
+                    optimizer.step(lr, config.max_grad_norm, used)
         mean_stats = (stats / (config.epochs * config.minibatches)).tolist()
         row = {
             "update": update + 1,
