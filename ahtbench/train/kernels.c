@@ -17,6 +17,9 @@
  * only on the shapes.
  */
 #include <math.h>
+#ifdef __AVX2__
+#include <immintrin.h>
+#endif
 #include <pthread.h>
 #include <sched.h>
 #include <stdatomic.h>
@@ -331,19 +334,49 @@ static void first_layer_terms(const Net *net, int k, float *base, float *urgency
     }
 }
 
+/* Bit j of the result: cell j's code less off differs from base[j], for n <= 64 cells (four at
+ * a time with AVX2: the branches of a cell-by-cell test are what a sample's lookups wait on). */
+static inline uint64_t changed_cells(const int64_t *c, const int64_t *base, int64_t off, int n) {
+    uint64_t mask = 0;
+    int j = 0;
+#ifdef __AVX2__
+    __m256i o = _mm256_set1_epi64x(off);
+    for (; j + 4 <= n; j += 4) {
+        __m256i a = _mm256_sub_epi64(_mm256_loadu_si256((const __m256i *)(c + j)), o);
+        __m256i b = _mm256_loadu_si256((const __m256i *)(base + j));
+        unsigned same = (unsigned)_mm256_movemask_pd(_mm256_castsi256_pd(_mm256_cmpeq_epi64(a, b)));
+        mask |= (uint64_t)(~same & 15u) << j;
+    }
+#endif
+    for (; j < n; j++) mask |= (uint64_t)(c[j] - off != base[j]) << j;
+    return mask;
+}
+
+/* Runs BODY with `cell` and `code` for each cell of one sample's codes c (HW) whose code (less
+ * the urgency offset) is not its base code. */
+#define FOR_CHANGED_CELL(net, c, urgent, BODY)                                           \
+    for (int cell0_ = 0; cell0_ < (net)->HW; cell0_ += 64) {                             \
+        int64_t off_ = (urgent) ? (net)->n_plain : 0;                                    \
+        int n_ = (net)->HW - cell0_ < 64 ? (net)->HW - cell0_ : 64;                      \
+        for (uint64_t m_ = changed_cells((c) + cell0_, (net)->base + cell0_, off_, n_); m_; \
+             m_ &= m_ - 1) {                                                             \
+            int cell = cell0_ + __builtin_ctzll(m_);                                     \
+            int64_t code = (c)[cell] - off_;                                             \
+            BODY                                                                         \
+        }                                                                                \
+    }
+
 /* Runs BODY with `row` (a row of the first layer's weights) and `diff` for each channel of each
  * changed cell of one sample's codes c (HW): where the cell's row differs from its base's. */
-#define FOR_CHANGED(net, c, urgent, BODY)                                               \
-    for (int cell = 0; cell < (net)->HW; cell++) {                                      \
-        int64_t code_ = (c)[cell] - ((urgent) ? (net)->n_plain : 0);                    \
-        if (code_ == (net)->base[cell]) continue;                                       \
-        long q_ = (long)cell * (net)->n_plain + code_;                                  \
-        for (int e = (net)->diff_start[q_]; e < (net)->diff_start[q_ + 1]; e++) {       \
-            long row = (net)->diff_row[e];                                              \
-            float diff = (net)->diff_val[e];                                            \
-            BODY                                                                        \
-        }                                                                               \
-    }
+#define FOR_CHANGED(net, c, urgent, BODY)                                                \
+    FOR_CHANGED_CELL(net, c, urgent, {                                                   \
+        long q_ = (long)cell * (net)->n_plain + code;                                    \
+        for (int e = (net)->diff_start[q_]; e < (net)->diff_start[q_ + 1]; e++) {        \
+            long row = (net)->diff_row[e];                                               \
+            float diff = (net)->diff_val[e];                                             \
+            BODY                                                                         \
+        }                                                                                \
+    })
 
 /* The first layer for n samples of member k: x (n, 2h0), tanh of the pre-activation. */
 static void first_layer(const Net *net, int k, const int64_t *codes, int n, const float *base,
@@ -387,9 +420,7 @@ static void first_layer_slots(const Net *net, const float *w, const int64_t *cod
         int urgent = c[0] >= net->n_plain; /* on in every cell or in none */
         memcpy(x_s, base, h2 * sizeof(float));
         if (urgent) add_row(x_s, urgency, h2);
-        for (int cell = 0; cell < hw; cell++) {
-            int64_t code = c[cell] - (urgent ? net->n_plain : 0);
-            if (code == net->base[cell]) continue;
+        FOR_CHANGED_CELL(net, c, urgent, {
             long q = (long)cell * net->n_plain + code;
             int slot = sl->of[q];
             if (slot < 0) {
@@ -403,7 +434,7 @@ static void first_layer_slots(const Net *net, const float *w, const int64_t *cod
             }
             add_row(x_s, sl->rows + (long)slot * h2, h2);
             u[1 + count++] = slot;
-        }
+        })
         u[0] = count;
     }
     tanh_inplace(x, (long)n * h2);
