@@ -17,7 +17,7 @@
  * only on the shapes.
  */
 #include <math.h>
-#ifdef __AVX2__
+#ifdef __AVX__
 #include <immintrin.h>
 #endif
 #include <pthread.h>
@@ -104,9 +104,13 @@ typedef int v8i __attribute__((vector_size(32)));
 static inline v8 tanh8(v8 v) {
     const float lim = 7.90531110763549805f;
     v8 hi = (v8){0} + lim, lo = (v8){0} - lim;
+#ifdef __AVX__ /* min and max return their second operand for NaN: NaN stays NaN */
+    v = (v8)_mm256_max_ps((__m256)lo, _mm256_min_ps((__m256)hi, (__m256)v));
+#else
     v8i over = v > hi, under = v < lo;
     v = (v8)((over & (v8i)hi) | (~over & (v8i)v));
     v = (v8)((under & (v8i)lo) | (~under & (v8i)v));
+#endif
     v8 v2 = v * v;
     v8 p = v2 * -2.76076847742355e-16f + 2.00018790482477e-13f;
     p = p * v2 + -8.60467152213735e-11f;
@@ -471,7 +475,23 @@ static void tower_forward(const Net *net, int side, int k, int n, float *const *
              net->b_hidden[i] + m * wo, 0);
         tanh_inplace(acts[i + 1], (long)n * wo); /* deeper layers are contiguous (ld = width) */
     }
-    gemm(n, HEAD, net->widths[L - 1], acts[L - 1], ld[L - 1], 1, head_w, HEAD, out, HEAD, head_b, 0);
+    int hl = net->widths[L - 1];
+    if (side == 0) {
+        gemm(n, HEAD, hl, acts[L - 1], ld[L - 1], 1, head_w, HEAD, out, HEAD, head_b, 0);
+        return;
+    }
+    /* the critic's one output: a dot product, not a padded product (only column 0 is read) */
+    const float *w = net->w_critic + (long)k * hl;
+    for (int s = 0; s < n; s++) {
+        const float *x = acts[L - 1] + s * ld[L - 1];
+        v8 acc = {0};
+        int i = 0;
+        for (; i + 8 <= hl; i += 8) acc += load8(x + i) * load8(w + i);
+        float sum = 0.0f;
+        for (int j = 0; j < 8; j++) sum += acc[j];
+        for (; i < hl; i++) sum += x[i] * w[i];
+        out[s * HEAD] = net->b_critic[k] + sum;
+    }
 }
 
 /* Member k's output layers padded to HEAD columns: w (2, hL, HEAD), b (2, HEAD). */
@@ -931,10 +951,24 @@ static int ppo_grads_range(const Net *net, const Batch *batch, int begin, int en
                 long m = (long)side * K + k;
                 /* output layer: its weight gradient, then the gradient into the last layer */
                 float *gw = g_head_w + side * hl * HEAD, *gb = g_head_b + side * HEAD;
-                gemm(hl, HEAD, n, acts[L - 1], 1, ld[L - 1], blk.out[side], HEAD, gw, HEAD, NULL, 1);
-                add_column_sums(gb, blk.out[side], n, HEAD, HEAD);
                 const float *wt = wt_side[side];
-                gemm(n, hl, HEAD, blk.out[side], HEAD, 1, wt, hl, g_a, hl, NULL, 0);
+                if (side == 0) {
+                    gemm(hl, HEAD, n, acts[L - 1], 1, ld[L - 1], blk.out[0], HEAD, gw, HEAD, NULL, 1);
+                    add_column_sums(gb, blk.out[0], n, HEAD, HEAD);
+                    gemm(n, hl, HEAD, blk.out[0], HEAD, 1, wt, hl, g_a, hl, NULL, 0);
+                } else { /* the critic's one output (see tower_forward); wt's row 0 is its weights */
+                    float g_w[hl];
+                    memset(g_w, 0, sizeof g_w);
+                    for (int s = 0; s < n; s++) {
+                        float g_v = blk.out[1][s * HEAD];
+                        gb[0] += g_v;
+                        axpy(g_w, g_v, acts[L - 1] + s * ld[L - 1], hl);
+                        float *g_s = g_a + (long)s * hl;
+                        memset(g_s, 0, hl * sizeof(float));
+                        axpy(g_s, g_v, wt, hl);
+                    }
+                    for (int i = 0; i < hl; i++) gw[i * HEAD] += g_w[i];
+                }
                 wt += hl * HEAD;
                 for (int i = L - 2; i >= 0; i--) {
                     int wi = net->widths[i], wo = net->widths[i + 1];
@@ -1201,13 +1235,15 @@ int ppo_update(const Net *net, const Batch *batch, const int64_t *order, int epo
     int K = net->K, bounds[MAX_THREADS + 1];
     float *sq = malloc(sizeof(float) * n_threads * K);
     if (!sq) return -1;
-    /* each thread's runs: about the same number of weights */
-    const int64_t *len = runs + n_runs;
+    /* each thread's runs: about the same number of weights to step (a row no observation has
+     * reached yet costs next to nothing; few become active during one update) */
+    const int64_t *len = runs + n_runs, *row = runs + 3 * n_runs;
     long total = 0, acc = 0;
-    for (int r = 0; r < n_runs; r++) total += len[r];
+    for (int r = 0; r < n_runs; r++) total += row[r] < 0 || active[row[r]] ? len[r] : 1;
     bounds[0] = 0;
     for (int p = 1, r = 0; p <= n_threads; p++) {
-        while (r < n_runs && (p == n_threads || acc < total * p / n_threads)) acc += len[r++];
+        while (r < n_runs && (p == n_threads || acc < total * p / n_threads))
+            acc += row[r] < 0 || active[row[r]] ? len[r] : 1, r++;
         bounds[p] = r;
     }
     UpdateJob job = {net, *batch, order, epochs, size, min_part, n_threads, clip, ent_coef,
