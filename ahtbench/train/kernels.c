@@ -1,6 +1,7 @@
 /* Fused CPU kernels for the PPO trainer: the population network's forward pass, Gumbel-max
- * sampling, the PPO loss's gradient (forward and backward in one call), clipping with Adam, and
- * GAE, on a small pool of threads of their own.
+ * sampling, self-play rollouts (with engine.c's step and observe.c's codes, by pointer), the PPO
+ * loss's gradient (forward and backward in one call), clipping with Adam, a whole update of
+ * every minibatch in one call, and GAE, on a small pool of threads of their own.
  *
  * These compute what ppo.py's torch code computes (the tests compare them), without torch's cost
  * per operation, which at 1,024 samples a minibatch is most of the time. ahtbench/native.py

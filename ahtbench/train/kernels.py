@@ -1,5 +1,6 @@
 """The trainer's fused CPU kernels (`kernels.c`, built by `ahtbench.native`): the population
-network's forward pass, sampling, the PPO gradient, the optimiser step and GAE.
+network's forward pass, sampling, self-play rollouts, the PPO gradient, the optimiser step, a
+whole update in one call, and GAE.
 
 Where they cannot be built, `library()` is None and ppo.py runs the same computation in torch.
 """

@@ -12,10 +12,11 @@ from ahtbench.train.reference import entry_done
 from ahtbench.train.runs import run_config
 
 # Training rates on the 2-core reference machine with --threads 2, for `plan`'s estimates:
-# populations from `ahtbench bench train --members 8 --threads 2 --steps 81920` (58.1k env
-# steps/s); best responses from the wall times in the manifests that `train-reference
-# --budget standard --entries br-hspeed` wrote (docs/reference-entries.md).
-POPULATION_STEPS_PER_S = 58_000
+# populations from `ahtbench bench train --members 8 --threads 2 --steps 81920` (150.6k and
+# 138.2k env steps/s in two runs on the 2-core AMD EPYC VM, 2026-12-24, with the rollout in C);
+# best responses from the wall times in the manifests that `train-reference --budget standard
+# --entries br-hspeed` wrote (docs/reference-entries.md), before the update became one C call.
+POPULATION_STEPS_PER_S = 140_000
 BEST_RESPONSE_STEPS_PER_S = 100_000
 
 

@@ -95,9 +95,9 @@ def agent_done(folder: Path, config: PPOConfig, seed: int, held_out: bool = Fals
 
 
 # Self-play agents train in batched groups of at most this many: on 2 cores the rate is about
-# that of one batch of all of them (58.1k env steps/s in all at 8 members, 60.5k at 35:
-# `ahtbench bench train --members K --threads 2`), with a fraction of the memory, and each
-# group's agents are saved as soon as it finishes.
+# that of one batch of all of them (58.1k env steps/s in all at 8 members, 60.5k at 35, before
+# the rollout ran in C: `ahtbench bench train --members K --threads 2`), with a fraction of the
+# memory, and each group's agents are saved as soon as it finishes.
 POPULATION_GROUP = 8
 
 
