@@ -125,6 +125,56 @@ static inline v8 tanh8(v8 v) {
     return v * p / q;
 }
 
+static inline v8 select8(v8i mask, v8 a, v8 b) { return (v8)((mask & (v8i)a) | (~mask & (v8i)b)); }
+
+/* exp and log of 8 floats (Cephes' single-precision polynomials, within a few ulps): the
+ * softmax and sampling of a sample's actions as one vector instead of one call per action.
+ * exp8 flushes below -87.3 (exp about 1e-38) rather than to 0; log8(0) is -inf, log8 of a
+ * negative or NaN is NaN, log8(inf) is inf. */
+static inline v8 exp8(v8 x) {
+    v8 hi = (v8){0} + 88.3762626647949f, lo = (v8){0} - 87.3365478515625f;
+    v8i nan = x != x;
+    x = select8(x > hi, hi, x);
+    x = select8(x < lo, lo, x);
+    const float round = 12582912.0f; /* 1.5 * 2^23: adding and taking it away rounds to an integer */
+    v8 fx = (x * 1.44269504088896341f + round) - round;
+    x = x - fx * 0.693359375f - fx * -2.12194440e-4f;
+    v8 y = x * 1.9875691500E-4f + 1.3981999507E-3f;
+    y = y * x + 8.3334519073E-3f;
+    y = y * x + 4.1665795894E-2f;
+    y = y * x + 1.6666665459E-1f;
+    y = y * x + 5.0000001201E-1f;
+    y = y * (x * x) + x + 1.0f;
+    v8i n = __builtin_convertvector(fx, v8i);
+    return select8(nan, x, y * (v8)((n + 127) << 23));
+}
+
+static inline v8 log8(v8 x) {
+    v8 in = x;
+    v8i i = (v8i)x;
+    v8i e = (i >> 23) - 126;
+    v8 m = (v8)((i & 0x007fffff) | 0x3f000000); /* x = m 2^e, m in [0.5, 1) */
+    v8i small = m < 0.707106781186547524f;
+    e = e + small; /* a true mask is -1 */
+    m = m + select8(small, m, (v8){0}) - 1.0f;
+    v8 z = m * m;
+    v8 y = m * 7.0376836292E-2f + -1.1514610310E-1f;
+    y = y * m + 1.1676998740E-1f;
+    y = y * m + -1.2420140846E-1f;
+    y = y * m + 1.4249322787E-1f;
+    y = y * m + -1.6668057665E-1f;
+    y = y * m + 2.0000714765E-1f;
+    y = y * m + -2.4999993993E-1f;
+    y = y * m + 3.3333331174E-1f;
+    y = y * m * z;
+    v8 ef = __builtin_convertvector(e, v8);
+    y = y + ef * -2.12194440e-4f - 0.5f * z;
+    v8 r = m + y + ef * 0.693359375f;
+    r = select8(in == 0.0f, (v8){0} - INFINITY, r);
+    r = select8(in == INFINITY, in, r);
+    return select8((in < 0.0f) | (in != in), (v8){0} + NAN, r);
+}
+
 static void tanh_inplace(float *x, long n) {
     long i = 0;
     for (; i + 8 <= n; i += 8) store8(x + i, tanh8(load8(x + i)));
@@ -600,16 +650,21 @@ static int forward_range(const Net *net, int N, int begin, int end, const int64_
 static void sample(int n, int A, const float *logits, const float *u, int64_t *action, float *logp) {
     for (int s = 0; s < n; s++) {
         const float *l = logits + (long)s * A, *r = u + (long)s * A;
-        int best = 0;
-        float best_v = -INFINITY, top = l[0];
-        for (int a = 0; a < A; a++) {
-            float ua = r[a] < 1e-12f ? 1e-12f : r[a] > 1.0f ? 1.0f : r[a];
-            float v = l[a] - logf(-logf(ua));
-            if (v > best_v) best_v = v, best = a;
-            top = l[a] > top ? l[a] : top;
+        float lv[8], uv[8];
+        float top = l[0];
+        for (int a = 0; a < 8; a++) {
+            lv[a] = a < A ? l[a] : 0.0f;
+            uv[a] = a < A ? (r[a] < 1e-12f ? 1e-12f : r[a] > 1.0f ? 1.0f : r[a]) : 0.5f;
+            if (a < A) top = l[a] > top ? l[a] : top;
         }
-        float z = 0.0f;
-        for (int a = 0; a < A; a++) z += expf(l[a] - top);
+        v8 noise = log8(-log8(load8(uv))), e = exp8(load8(lv) - top);
+        int best = 0;
+        float best_v = -INFINITY, z = 0.0f;
+        for (int a = 0; a < A; a++) {
+            float v = lv[a] - noise[a];
+            if (v > best_v) best_v = v, best = a;
+            z += e[a];
+        }
         action[s] = best;
         logp[s] = l[best] - top - logf(z);
     }
@@ -822,7 +877,8 @@ static void loss_grad(int n, int A, float *const *out, const int64_t *act, const
         float top = l[0];
         for (int a = 1; a < A; a++) top = l[a] > top ? l[a] : top;
         float z = 0.0f, logp[HEAD], p[HEAD];
-        for (int a = 0; a < A; a++) z += p[a] = expf(l[a] - top);
+        v8 e = exp8(load8(l) - top); /* l has HEAD = 8 columns; those past A are not read */
+        for (int a = 0; a < A; a++) z += p[a] = e[a];
         float lz = logf(z), inv_z = 1.0f / z, entropy = 0.0f;
         for (int a = 0; a < A; a++) {
             logp[a] = l[a] - top - lz;
