@@ -763,7 +763,7 @@ static void rollout_part(void *job_ptr, int part) {
         return;
     }
     size_t terms = member_terms_floats(net);
-    size_t floats = blk.floats + K * terms + (size_t)BLOCK * (A + 1);
+    size_t floats = blk.floats + K * terms + (size_t)2 * nb * (A + 1);
     floats += floats % 2; /* the int64 arrays after the floats stay aligned */
     size_t ints = (size_t)nb * (2 * HW + 2) + nb; /* codes (2, nb, HW), joint (nb, 2), done */
     float *mem = malloc(floats * sizeof(float) + ints * sizeof(int64_t));
@@ -772,8 +772,8 @@ static void rollout_part(void *job_ptr, int part) {
         return;
     }
     block_layout(net, BLOCK, mem, &blk);
-    float *logits = mem + blk.floats, *values = logits + (size_t)BLOCK * A;
-    float *terms_mem = values + BLOCK;
+    float *logits = mem + blk.floats, *values = logits + (size_t)2 * nb * A;
+    float *terms_mem = values + 2 * nb;
     int64_t *codes = (int64_t *)(mem + floats), *joint = codes + (size_t)2 * nb * HW;
     uint8_t *done = (uint8_t *)(joint + 2 * nb);
     MemberTerms m[K];
@@ -787,18 +787,20 @@ static void rollout_part(void *job_ptr, int part) {
                              cur->cells + b0 * HW, cur->time + b0, game->horizon,
                              game->urgency_steps, game->urgent, game->player, game->n_items,
                              game->other, codes);
+            /* both seats' rows in blocks of BLOCK (rows: seat * nb + j) */
+            for (int s0 = 0; s0 < 2 * nb; s0 += BLOCK) {
+                int n = 2 * nb - s0 < BLOCK ? 2 * nb - s0 : BLOCK;
+                forward_block(net, k, n, codes + (size_t)s0 * HW, &m[k], &blk, logits + s0 * A,
+                              values + s0);
+            }
             for (int seat = 0; seat < 2; seat++) {
                 /* this seat's samples are contiguous in the member's 2g: seat * g + j */
                 long at = t * per_step + (long)k * 2 * g + (long)seat * g + j0;
-                const int64_t *c = codes + (size_t)seat * nb * HW;
-                memcpy(job->obs + at * HW, c, (size_t)nb * HW * sizeof(int64_t));
-                for (int s0 = 0; s0 < nb; s0 += BLOCK) {
-                    int n = nb - s0 < BLOCK ? nb - s0 : BLOCK;
-                    forward_block(net, k, n, c + (size_t)s0 * HW, &m[k], &blk, logits, values);
-                    sample(n, A, logits, job->u + (at + s0) * A, job->act + at + s0,
-                           job->logp + at + s0);
-                    memcpy(job->value + at + s0, values, n * sizeof(float));
-                }
+                memcpy(job->obs + at * HW, codes + (size_t)seat * nb * HW,
+                       (size_t)nb * HW * sizeof(int64_t));
+                sample(nb, A, logits + (size_t)seat * nb * A, job->u + at * A, job->act + at,
+                       job->logp + at);
+                memcpy(job->value + at, values + (size_t)seat * nb, nb * sizeof(float));
                 for (int j = 0; j < nb; j++) joint[2 * j + seat] = job->act[at + j];
             }
             long r = t * n_games + b0;
