@@ -265,7 +265,9 @@ def test_default_partner_budget_is_full_and_its_time_is_said_before_training(
     )
     kitchen_partners.prepare(kitchen, "full", train=True, say=said.append)
     assert trained == [said]  # said before training began
-    assert "10,000,000 env steps, about 3 min on 2 cores" in said[0]
+    steps, seconds = kitchen_partners.self_play_estimate_s(kitchen, "full")
+    assert steps == 10_000_000 and 30 < seconds < 600  # at the rate train-reference --plan uses
+    assert f"10,000,000 env steps, about {kitchen_partners._duration(seconds)} on 2" in said[0]
 
 
 def test_an_edited_kept_grid_is_refused(cache, grid_file):
