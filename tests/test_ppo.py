@@ -8,7 +8,9 @@ from ahtbench import nets
 from ahtbench.overcooked import engine
 from ahtbench.overcooked.layouts import LAYOUTS
 from ahtbench.overcooked.observe import cell_codes, observation_shape, observe
-from ahtbench.train import kernels, ppo
+from ahtbench.train import kernels, population_net, ppo
+from ahtbench.train.optimizer import FlatAdam
+from ahtbench.train.partner_pool import partner_actions
 from ahtbench.train.ppo import (
     Minibatch,
     PartnerPool,
@@ -63,7 +65,7 @@ def test_group_order_groups_keys_of_any_size():
     rng = np.random.default_rng(0)
     for high in (50, 70_000, 3_000_000):
         keys = torch.from_numpy(rng.integers(0, high, 5000))
-        grouped = keys[ppo._group_order(keys)]
+        grouped = keys[population_net._group_order(keys)]
         assert (grouped[1:] >= grouped[:-1]).all()
 
 
@@ -200,7 +202,7 @@ def test_each_game_is_played_by_the_partner_drawn_for_it():
     gen = torch.Generator().manual_seed(0)
     for seed in (1, 2):
         order = np.random.default_rng(seed).permutation(8)
-        a = ppo._partner_actions(pool, obs, order, np.ones(8), gen)
+        a = partner_actions(pool, obs, order, np.ones(8), gen)
         assert (a[order[:4]] == 1).all() and (a[order[4:]] == 2).all()
 
 
@@ -298,7 +300,7 @@ def _adam_steps(shards_per_step=2, steps=5, resume_at=None):
     layout = LAYOUTS["cramped_room"]
     pop = PopulationNet(nets.PolicyConfig(observation_shape(layout)), [0, 1])
     shards = [pop] + [pop.grad_shard() for _ in range(shards_per_step - 1)]
-    adam = ppo._Adam(pop)
+    adam = FlatAdam(pop)
     gen = torch.Generator().manual_seed(0)
     rows = pop.w_in.shape[1]
     for step in range(steps):
@@ -306,7 +308,7 @@ def _adam_steps(shards_per_step=2, steps=5, resume_at=None):
             state = {
                 k: v.clone() if torch.is_tensor(v) else v for k, v in adam.state_dict().items()
             }
-            adam = ppo._Adam(pop)
+            adam = FlatAdam(pop)
             adam.load_state_dict(state)
         for s in shards:
             s.flat_grad.copy_(torch.randn(s.flat_grad.shape, generator=gen))
@@ -357,7 +359,7 @@ def test_one_call_update_takes_the_minibatch_steps_one_by_one(monkeypatch, threa
         pop = PopulationNet(
             nets.PolicyConfig(observation_shape(layout)), [3, 4], engine.rules(layout).initial_cells
         )
-        return pop, [pop] + [pop.grad_shard() for _ in range(threads - 1)], ppo._Adam(pop)
+        return pop, [pop] + [pop.grad_shard() for _ in range(threads - 1)], FlatAdam(pop)
 
     pop, shards, adam = fresh()
     logits, value = pop(codes)
@@ -418,7 +420,7 @@ def test_the_optimiser_is_torchs_adam_after_clipping(monkeypatch):
     layout = LAYOUTS["cramped_room"]
     config = nets.PolicyConfig(observation_shape(layout))
     ours, theirs = PopulationNet(config, [0]), PopulationNet(config, [0])
-    adam = ppo._Adam(ours)
+    adam = FlatAdam(ours)
     reference = torch.optim.Adam([theirs.flat], lr=1e-3, eps=1e-5)
     theirs.flat.grad = theirs.flat_grad
     gen = torch.Generator().manual_seed(0)

@@ -196,7 +196,7 @@ def _check(code: int, what: str) -> None:
 def forward(net, codes: torch.Tensor, u: torch.Tensor | None = None):
     """PopulationNet.forward in C: (K, N, HW) int64 codes -> (K, N, A) logits, (K, N) values;
     given uniform draws u (K, N, A), also the Gumbel-max actions (K, N) and their
-    log-probabilities (as ppo._sample)."""
+    log-probabilities (as population_net._sample)."""
     view = _view(net)
     codes = codes.contiguous()
     k, n, _ = codes.shape
@@ -257,8 +257,9 @@ def rollout(net, state, u, obs, act, logp, value):
 
 
 def batch(samples, index: torch.Tensor) -> _Batch:
-    """The minibatch samples[:, index] for `ppo_grads` (samples: a ppo.Minibatch of contiguous
-    (K, n) arrays; the struct points into them and into index, which must outlive it)."""
+    """The minibatch samples[:, index] for `ppo_grads` (samples: a population_net.Minibatch of
+    contiguous (K, n) arrays; the struct points into them and into index, which must outlive
+    it)."""
     assert all(x.is_contiguous() for x in samples) and index.is_contiguous()
     return _Batch(
         *(x.data_ptr() for x in samples), index.data_ptr(), samples.act.shape[1], len(index)
@@ -295,7 +296,7 @@ def adam_step(shards, active, runs, max_norm: float, param, m, v, lr, betas, eps
 def ppo_update(shards, samples, order, size: int, min_part: int, config, adam, lr: float):
     """A whole PPO update in one call (kernels.c's ppo_update): for each row of order (epochs,
     n), its minibatches of `size` samples (torch's chunks of it), each one's gradient split over
-    the shards' threads and an Adam step of `adam` (ppo._Adam, whose step count moves on).
+    the shards' threads and an Adam step of `adam` (optimizer.FlatAdam, whose step count moves on).
     Returns the (3,) sum over minibatches of the members' mean losses."""
     views = [_view(s) for s in shards]
     order = order.contiguous()

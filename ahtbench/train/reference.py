@@ -44,13 +44,14 @@ from ahtbench.train.entries import (
     Entry,
     self_play_seed,
 )
+from ahtbench.train.partner_pool import PartnerPool
 from ahtbench.train.population import (
     population_seeds,
     read_index,
     train_self_play,
     write_index,
 )
-from ahtbench.train.ppo import PartnerPool, PPOConfig, save_curve, train
+from ahtbench.train.ppo import PPOConfig, save_curve, train
 from ahtbench.train.runs import (
     bind_progress,
     checkpoint_resume_file,
