@@ -4,7 +4,8 @@ cached, and loaded with ctypes (which releases the GIL while a call runs).
 Where there is no compiler, or it fails, `load` returns None and the caller runs its numpy or
 torch code, which computes the same (the tests compare the two); `status` says which runs. The
 cache lives in $AHTBENCH_CACHE, else $XDG_CACHE_HOME/ahtbench, else ~/.cache/ahtbench; its key
-covers the source, the compiler, its flags and the CPU (the build targets the CPU it runs on).
+covers the source and the files it includes from beside it, the compiler, its flags and the
+CPU (the build targets the CPU it runs on).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import functools
 import hashlib
 import os
 import platform
+import re
 import subprocess
 import tempfile
 from pathlib import Path
@@ -53,6 +55,23 @@ def _cpu() -> str:
     return platform.machine() + "\n" + "\n".join(dict.fromkeys(keep))
 
 
+_INCLUDE = re.compile(rb'^\s*#\s*include\s+"([^"]+)"', re.MULTILINE)
+
+
+def _local_includes(source: Path) -> list[Path]:
+    """The files `source` includes with #include "..." (beside it), and theirs, in order: the
+    cache key covers them, so that editing one rebuilds."""
+    found: list[Path] = []
+    pending = [source]
+    while pending:
+        for name in _INCLUDE.findall(pending.pop(0).read_bytes()):
+            path = source.parent / name.decode()
+            if path.is_file() and path not in found:
+                found.append(path)
+                pending.append(path)
+    return found
+
+
 @functools.cache
 def load(source: Path) -> ctypes.CDLL | None:
     """The compiled library of the C file `source`, or None where it cannot be built."""
@@ -60,6 +79,8 @@ def load(source: Path) -> ctypes.CDLL | None:
     key = hashlib.sha256(
         b"\0".join([source.read_bytes(), compiler.encode(), *map(str.encode, FLAGS)])
     )
+    for header in _local_includes(source):
+        key.update(b"\0" + header.name.encode() + b"\0" + header.read_bytes())
     key.update(_cpu().encode())
     path = cache_dir() / f"{source.stem}-{key.hexdigest()[:16]}.so"
     try:

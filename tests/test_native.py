@@ -103,3 +103,18 @@ def test_a_built_library_is_cached_under_ahtbench_cache(tiny_source, tmp_path):
         pytest.skip(native.status(tiny_source, "numpy"))
     assert lib.one() == 1 and native.status(tiny_source, "numpy") == "c"
     assert [p.suffix for p in (tmp_path / "cache").iterdir()] == [".so"]
+
+
+def test_editing_an_included_file_rebuilds(tmp_path, monkeypatch):
+    """The cache key covers the files a source includes from beside it (kernels.c's parts)."""
+    monkeypatch.setenv("AHTBENCH_CACHE", str(tmp_path / "cache"))
+    source, part = tmp_path / "main.c", tmp_path / "part.h"
+    source.write_text('#include "part.h"\nint value(void) { return VALUE; }\n')
+    part.write_text("#define VALUE 1\n")
+    first = native.load(source)
+    if first is None:
+        pytest.skip(native.status(source, "numpy"))
+    part.write_text("#define VALUE 2\n")
+    native.load.cache_clear()  # a new process would not have it
+    assert first.value() == 1 and native.load(source).value() == 2
+    assert len(list((tmp_path / "cache").glob("main-*.so"))) == 2
