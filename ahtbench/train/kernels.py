@@ -238,10 +238,9 @@ def rollout(net, state, u, obs, act, logp, value):
     assert n == k * two_g // 2 and all(x.is_contiguous() for x in (u, obs, act, logp, value))
     arrays = (state.pos, state.facing, state.held, state.cells, state.time)
     dtypes = (np.int64, np.int64, np.int64, np.uint8, np.int64)
-    # Two fresh copies (a State's arrays are never changed): the state and the next one.
-    buffers = [
-        [np.array(x, d, order="C") for x, d in zip(arrays, dtypes, strict=True)] for _ in range(2)
-    ]
+    # The state copied (a State's arrays are never changed) and room for the next one.
+    start = [np.array(x, d, order="C") for x, d in zip(arrays, dtypes, strict=True)]
+    buffers = [start, [np.empty_like(x) for x in start]]
     games = (_Games * 2)(*(_Games(*(x.ctypes.data for x in b)) for b in buffers))
     reward, shaped = np.empty((t, n), np.float32), np.empty((t, n, 2), np.float32)
     tensors = (u, obs, act, logp, value)

@@ -111,7 +111,7 @@ def train(
             the episodes last finished (`TrainResult.snapshots`; self-play only).
     """
     threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # the update runs one thread per core itself, see _minibatch_grads
+    torch.set_num_threads(1)  # the update runs one thread per core itself (kernels or pool)
     try:
         # Build the C paths (`ahtbench.native`) now, not in the timed loop.
         cell_codes(engine.step(engine.reset(get_layout(config.layout), 1, 0), [[0, 0]])[0])
@@ -404,7 +404,8 @@ def _minibatch_grads(
 ) -> tuple[torch.Tensor, list[PopulationNet]]:
     """The gradient of one minibatch, its parts computed side by side on threads (the kernels
     and torch's operations release the GIL): returns `ppo_grads`' (3, K) and the shards used,
-    whose gradients sum to the minibatch's."""
+    whose gradients sum to the minibatch's. `_train` calls it without the kernels; with them it
+    takes `kernels.ppo_update`, which this one minibatch at a time is the tests' reference for."""
     k, n = samples.act.shape[0], len(index)
     if kernels.library() is not None:  # the kernels split the minibatch over threads of their own
         used = shards[: max(1, min(len(shards), k * n // MIN_PART_C))]
