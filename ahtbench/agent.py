@@ -6,6 +6,9 @@ with one action per game (0 up, 1 down, 2 right, 3 left, 4 stay, 5 interact).
 
 The observation array passed to `act` is only valid during the call (the engine reuses its
 buffer): copy whatever you keep, e.g. ``np.array(obs)``.
+
+An agent of ours may also act from the cell codes an observation is made of (`act_codes`,
+where `reads_codes` says so): the evaluator then skips making its observations.
 """
 
 from __future__ import annotations
@@ -24,6 +27,13 @@ class Agent(Protocol):
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """(B, H, W, 26) uint8 observations -> (B,) int actions in [0, 6)."""
+
+
+def reads_codes(agent) -> bool:
+    """Whether `agent` acts from cell codes too: ``act_codes(codes)`` with (B, H * W) int64
+    codes (`ahtbench.overcooked.observe.cell_codes` of its seat) decides as ``act`` does on
+    ``encoding_table()[codes]``, the observation they make."""
+    return bool(getattr(agent, "reads_codes", False))
 
 
 class RandomAgent:

@@ -10,7 +10,7 @@ from ahtbench.agent import IdleAgent
 from ahtbench.overcooked import engine
 from ahtbench.overcooked.engine import POT_EMPTY, POT_FULL, Action, CellCode, Item
 from ahtbench.overcooked.layouts import LAYOUTS, Tile
-from ahtbench.overcooked.observe import observe
+from ahtbench.overcooked.observe import cell_codes, observe
 from ahtbench.overcooked.paths import path_tables
 from ahtbench.rollout import play
 from ahtbench.scripted import ChefConfig, ScriptedChef, chef_tables, decode
@@ -230,16 +230,27 @@ CUSTOM_GRIDS = {
 
 def _c_and_numpy_agree(layout, make, n_games=16, seed=0):
     """Play whole episodes with the C chef in seat 0 (a C chef beside it) and feed the numpy
-    chef the same observations: True when every action of every step matches."""
-    fast, slow, partner = make(True), make(False), ScriptedChef(layout)
+    chef the same observations, and a third chef (C, or numpy for the second half of the games)
+    their cell codes (`act_codes`): True when every action of every step matches."""
+    fast, slow, coded, coded_numpy = make(True), make(False), make(True), make(False)
+    partner = ScriptedChef(layout)
     state = engine.reset(layout, n_games, seed)
-    fast.reset(n_games, seed + 1)
-    slow.reset(n_games, seed + 1)
+    for chef in (fast, slow, coded):
+        chef.reset(n_games, seed + 1)
+    coded_numpy.reset(n_games // 2, seed + 3)
+    slow_half = make(False)
+    slow_half.reset(n_games // 2, seed + 3)
     partner.reset(n_games, seed + 2)
     obs = observe(state)
     for _ in range(engine.HORIZON):
         actions = fast.act(obs[0])
-        if not np.array_equal(actions, slow.act(obs[0])):
+        codes = cell_codes(state)[0]
+        half = slice(n_games // 2, None)
+        if not (
+            np.array_equal(actions, slow.act(obs[0]))
+            and np.array_equal(actions, coded.act_codes(codes))
+            and np.array_equal(slow_half.act(obs[0][half]), coded_numpy.act_codes(codes[half]))
+        ):
             return False
         state, *_ = engine.step(state, np.stack([actions, partner.act(obs[1])], axis=1))
         observe(state, out=obs)

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ahtbench.agent import reads_codes
 from ahtbench.evaluate.pairs import PairOutcome
 from ahtbench.overcooked import engine
 from ahtbench.overcooked.engine import HORIZON
@@ -126,18 +127,32 @@ def play_layout(
     # is read: the agent's straight into the batch its sandbox reads (no copy), and a partner's
     # batch (its seat-1 games, the agent in seat 0, then its seat-0 games) into its own buffer,
     # as when played alone (one that keeps a reference to its observations never sees
-    # another partner's).
+    # another partner's). A partner that acts from cell codes (`reads_codes`) gets its batch's
+    # codes instead, and no observation is made for it.
     n_cells = grid.n_cells
     direct = hasattr(agent, "obs_buffer")
     overlap = hasattr(agent, "send_act")
     mine = agent.obs_buffer() if direct else np.empty((b, *observation_shape(grid)), np.uint8)
-    theirs_all = np.empty((k, 2 * n, *mine.shape[1:]), np.uint8)
     # rows of the (2 * B, H * W) codes of both seats that the agent reads (seat 0 in games
     # [0, K * N), seat 1 after) and that partner j reads, in its batch order
     agent_rows = np.concatenate([np.arange(half), b + np.arange(half, b)])
     partner_rows = np.concatenate([b + slots[:, 0], slots[:, 1]], axis=1)
-    flat_slots = slots.reshape(k, 2 * n)
+    coded = [j for j, partner in enumerate(partners) if reads_codes(partner)]
+    seeing = [j for j in range(k) if j not in coded]
+    coded_rows, seeing_rows = partner_rows[coded], partner_rows[seeing]
+    their_codes = np.empty((len(coded), 2 * n, n_cells), np.int64)
+    theirs = np.empty((len(seeing), 2 * n, *mine.shape[1:]), np.uint8)
+    plays = [None] * k
+    for i, j in enumerate(coded):
+        plays[j] = (partners[j].act_codes, their_codes[i])
+    for i, j in enumerate(seeing):
+        plays[j] = (partners[j].act, theirs[i])
+    # partner j's answers land in the joint actions of its games: the agent's seat-0 games
+    # (the partner in seat 1), then its seat-1 games (the partner in seat 0)
+    partner_targets = np.concatenate([2 * slots[:, 0] + 1, 2 * slots[:, 1]], axis=1)
+    partner_actions = np.empty((k, 2 * n), np.int64)
     joint = np.empty((b, 2), np.int64)
+    flat_joint = joint.reshape(-1)
     returns, shaped = np.zeros(b), np.zeros((b, 2))
     codes = cell_codes(state)
     split.engine += time.perf_counter() - t2
@@ -150,11 +165,13 @@ def play_layout(
         elif overlap:
             agent.send_act(mine)
         t1 = time.perf_counter()
-        expand_rows(both_seats, partner_rows, theirs_all)
-        for j, partner in enumerate(partners):
-            p = validate_actions(partner.act(theirs_all[j]), 2 * n, "partner")
-            joint[slots[j, 0], 1] = p[:n]
-            joint[slots[j, 1], 0] = p[n:]
+        if seeing:
+            expand_rows(both_seats, seeing_rows, theirs)
+        if coded:
+            np.take(both_seats, coded_rows, axis=0, out=their_codes, mode="clip")
+        for j, (act, seen) in enumerate(plays):
+            partner_actions[j] = validate_actions(act(seen), 2 * n, "partner")
+        flat_joint[partner_targets] = partner_actions
         t2 = time.perf_counter()
         a = agent.receive_act() if overlap else validate_actions(agent.act(mine), b, "agent")
         joint[:half, 0], joint[half:, 1] = a[:half], a[half:]
@@ -171,7 +188,7 @@ def play_layout(
     seat = np.array([0, 1]).reshape(2, 1)
     outcomes = []
     for j in range(k):
-        games = flat_slots[j].reshape(2, n)
+        games = slots[j]
         outcomes.append(
             PairOutcome(
                 returns=returns[games],

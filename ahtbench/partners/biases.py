@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ahtbench.agent import Agent
+from ahtbench.agent import Agent, reads_codes
 from ahtbench.overcooked.engine import N_ACTIONS, Action
 from ahtbench.overcooked.layouts import Layout
 from ahtbench.scripted import ChefConfig, Preference, ScriptedChef
@@ -48,8 +48,18 @@ class Slowed:
         self._rng = np.random.default_rng(own)
         self.agent.reset(n_games, inner)
 
+    @property
+    def reads_codes(self) -> bool:
+        return reads_codes(self.agent)
+
     def act(self, obs: np.ndarray) -> np.ndarray:
-        action = np.asarray(self.agent.act(obs))
+        return self._slow(self.agent.act(obs))
+
+    def act_codes(self, codes: np.ndarray) -> np.ndarray:
+        return self._slow(self.agent.act_codes(codes))
+
+    def _slow(self, action) -> np.ndarray:
+        action = np.asarray(action)
         moves = self._rng.random(action.shape[0]) < self.p
         return np.where(moves, action, _STAY)
 
@@ -69,18 +79,29 @@ class Delayed:
         self.agent.reset(n_games, seed)
         self._buffer, self._t = None, 0
 
+    @property
+    def reads_codes(self) -> bool:
+        return reads_codes(self.agent)
+
     def act(self, obs: np.ndarray) -> np.ndarray:
+        return self._delay(obs, self.agent.act)
+
+    def act_codes(self, codes: np.ndarray) -> np.ndarray:
+        return self._delay(codes, self.agent.act_codes)
+
+    def _delay(self, seen: np.ndarray, act) -> np.ndarray:
+        """act on what was seen k steps ago (observations or codes, whichever comes)."""
         if self.k == 0:
-            return self.agent.act(obs)
-        if self._buffer is None or self._buffer.shape[1:] != obs.shape:
-            self._buffer = np.empty((self.k, *obs.shape), obs.dtype)
-        slot = self._t % self.k  # holds the observation of step t - k, once t >= k
+            return act(seen)
+        if self._buffer is None or self._buffer.shape[1:] != seen.shape:
+            self._buffer = np.empty((self.k, *seen.shape), seen.dtype)
+        slot = self._t % self.k  # holds what was seen at step t - k, once t >= k
         if self._t >= self.k:
-            action = np.asarray(self.agent.act(self._buffer[slot]))
+            action = np.asarray(act(self._buffer[slot]))
         else:
-            action = np.full(obs.shape[0], _STAY, np.int64)
+            action = np.full(seen.shape[0], _STAY, np.int64)
         # Copy: the engine reuses the buffer it passed us.
-        np.copyto(self._buffer[slot], obs)
+        np.copyto(self._buffer[slot], seen)
         self._t += 1
         return action
 
@@ -99,8 +120,18 @@ class Noisy:
         self._rng = np.random.default_rng(own)
         self.agent.reset(n_games, inner)
 
+    @property
+    def reads_codes(self) -> bool:
+        return reads_codes(self.agent)
+
     def act(self, obs: np.ndarray) -> np.ndarray:
-        action = np.asarray(self.agent.act(obs))
+        return self._noise(self.agent.act(obs))
+
+    def act_codes(self, codes: np.ndarray) -> np.ndarray:
+        return self._noise(self.agent.act_codes(codes))
+
+    def _noise(self, action) -> np.ndarray:
+        action = np.asarray(action)
         n = action.shape[0]
         random = self._rng.integers(0, N_ACTIONS, size=n)
         return np.where(self._rng.random(n) < self.epsilon, random, action)

@@ -1,11 +1,13 @@
 /* The scripted chef's step in C: the decisions of ahtbench/scripted/chef.py, game by game.
  *
- * One act() is two calls, because the numpy chef draws random numbers for the whole batch in
- * between, and only when some game needs them: chef_plan decodes the observation, picks each
- * game's target and the move towards it and says which games idle or sidestep; the caller
- * draws the same random numbers as the numpy code; chef_finish applies them and updates the
- * state kept between steps. Every rule, and every tie-break (argmin and argmax take the first
- * index), follows the numpy code, so both make identical decisions (tests/test_scripted.py).
+ * One act() is one call, chef_step, in three phases, because the numpy chef draws random
+ * numbers for the whole batch in between, and only when some game needs them: plan decodes
+ * the observation, picks each game's target and the move towards it and says which games
+ * idle or sidestep; then the random numbers the numpy code draws, in its order, from the
+ * chef's own numpy Generator (its bit generator's C interface, so the stream is the same);
+ * finish applies them and updates the state kept between steps. Every rule, and every
+ * tie-break (argmin and argmax take the first index), follows the numpy code, so both make
+ * identical decisions (tests/test_scripted.py).
  */
 #include <stdint.h>
 #include <stdlib.h>
@@ -43,14 +45,39 @@ typedef struct {
 typedef struct {
     int64_t *last_pos, *last_dest, *blocked, *detour, *held_up_for, *pressed, *press_left,
         *partner_seen_pos, *partner_seen_held, *partner_still, *partner_holding, *held, *history;
-    const double *spots;
+    double *spots;
 } State;
 
-/* From chef_plan to chef_finish within one step, (B,) arrays. */
+/* From plan to finish within one step, (B,) arrays. */
 typedef struct {
     int64_t *action, *target, *seen_pos, *scene_pos, *partner_pos, *seen_held;
     uint8_t *idle, *sidestep, *blocked_now, *waiting;
 } Plan;
+
+/* numpy's bitgen_t (numpy/random/bitgen.h): a bit generator's C interface. */
+typedef struct {
+    void *state;
+    uint64_t (*next_uint64)(void *st);
+    uint32_t (*next_uint32)(void *st);
+    double (*next_double)(void *st);
+    uint64_t (*next_raw)(void *st);
+} BitGen;
+
+/* Generator.integers(0, 4) for an int64 result: numpy's bounded draw for a range below 2^32,
+ * Lemire's multiply with rejection (random_bounded_uint64_fill, not masked). */
+static int64_t draw_below4(BitGen *rng) {
+    const uint32_t rng_excl = 4;
+    uint64_t m = (uint64_t)rng->next_uint32(rng->state) * rng_excl;
+    uint32_t leftover = (uint32_t)m;
+    if (leftover < rng_excl) {
+        const uint32_t threshold = (UINT32_MAX - (rng_excl - 1)) % rng_excl;
+        while (leftover < threshold) {
+            m = (uint64_t)rng->next_uint32(rng->state) * rng_excl;
+            leftover = (uint32_t)m;
+        }
+    }
+    return (int64_t)(m >> 32);
+}
 
 /* The item of a cell's channels, in uint8 arithmetic as numpy computes it. */
 static int64_t item_of(const uint8_t *cell) {
@@ -66,17 +93,21 @@ typedef struct {
     uint8_t *empty_counter, *pot_ready, *pot_want;
 } Scratch;
 
+/* A game's view is its observation o (n_cells, 26), or its cell codes (n_cells,) with the
+ * table of every code's 26 channels (ahtbench.overcooked.observe): the same bytes. */
+#define CELL(c) (codes ? table + codes[c] * N_CHANNELS : o + (c) * N_CHANNELS)
+
 static void plan_game(const Tables *t, const Config *cfg, State *st, Plan *pl, Scratch *w,
-                      const uint8_t *o, long g) {
+                      const uint8_t *o, const int64_t *codes, const uint8_t *table, long g) {
     const long n = t->n_cells, np_ = t->n_pots;
     const long pref = cfg->preference;
     const long latency = cfg->latency;
 
     /* decode, in one pass over the cells */
     long seen_pos = 0, partner = 0;
-    uint8_t self_mark = o[SELF], other_mark = o[OTHER];
+    uint8_t self_mark = CELL(0)[SELF], other_mark = CELL(0)[OTHER];
     for (long c = 0; c < n; c++) {
-        const uint8_t *cell = o + c * N_CHANNELS;
+        const uint8_t *cell = CELL(c);
         if (cell[SELF] > self_mark) {
             self_mark = cell[SELF];
             seen_pos = c;
@@ -89,14 +120,14 @@ static void plan_game(const Tables *t, const Config *cfg, State *st, Plan *pl, S
         w->items[c] = counter ? item_of(cell) : 0;
         w->empty_counter[c] = counter && cell[EMPTY_COUNTER] > 0;
     }
-    const uint8_t *mine = o + seen_pos * N_CHANNELS;
+    const uint8_t *mine = CELL(seen_pos);
     long facing = 0;
     for (int d = 1; d < 4; d++)
         if (mine[SELF_FACING + d] > mine[SELF_FACING + facing]) facing = d;
     int64_t held = item_of(mine);
-    int64_t partner_held = item_of(o + partner * N_CHANNELS);
+    int64_t partner_held = item_of(CELL(partner));
     for (long p = 0; p < np_; p++) {
-        const uint8_t *cell = o + t->pots[p] * N_CHANNELS;
+        const uint8_t *cell = CELL(t->pots[p]);
         w->pot_onions[p] = cell[POT_ONIONS];
         w->pot_time[p] = cell[COOK_TIME];
         w->pot_ready[p] = cell[SOUP] > 0;
@@ -283,10 +314,10 @@ static void plan_game(const Tables *t, const Config *cfg, State *st, Plan *pl, S
     pl->waiting[g] = held == PLATE_ITEM && pot >= 0 && !w->pot_ready[pot];
 }
 
-/* Plan one step of n games from obs (n, H, W, 26) uint8; returns how many games idle or
- * sidestep (the caller draws random numbers only when this is not 0), or -1 out of memory. */
-long chef_plan(const Tables *t, const Config *cfg, State *st, Plan *pl, long n_games,
-               const uint8_t *obs) {
+/* Plan one step of n games; returns how many games idle or sidestep (random numbers are drawn
+ * only when this is not 0), or -1 out of memory. */
+static long plan(const Tables *t, const Config *cfg, State *st, Plan *pl, long n_games,
+                 const uint8_t *obs, const int64_t *codes, const uint8_t *table) {
     const long n = t->n_cells;
     const long np_ = t->n_pots;
     Scratch w;
@@ -306,7 +337,8 @@ long chef_plan(const Tables *t, const Config *cfg, State *st, Plan *pl, long n_g
     w.pot_want = bytes + n + np_;
     long needs_random = 0;
     for (long g = 0; g < n_games; g++) {
-        plan_game(t, cfg, st, pl, &w, obs + g * n * N_CHANNELS, g);
+        plan_game(t, cfg, st, pl, &w, codes ? NULL : obs + g * n * N_CHANNELS,
+                  codes ? codes + g * n : NULL, table, g);
         needs_random += pl->idle[g] || pl->sidestep[g];
     }
     free(ints);
@@ -315,12 +347,12 @@ long chef_plan(const Tables *t, const Config *cfg, State *st, Plan *pl, long n_g
 }
 
 /* Finish the step: random moves (rand_move (n,) in 0..3 and, for a chef that sees the whole
- * kitchen, rand_u (n,) in [0, 1); both NULL where chef_plan returned 0), the no-double-press
- * rule of a chef that sees late, and the state for the next step. Writes the actions and, in
+ * kitchen, rand_u (n,) in [0, 1); both NULL where plan returned 0), the no-double-press rule
+ * of a chef that sees late, and the state for the next step. Writes the actions and, in
  * picked, the games whose player picked something up (they draw new counter preferences). */
-void chef_finish(const Tables *t, const Config *cfg, State *st, const Plan *pl, long n_games,
-                 const int64_t *rand_move, const double *rand_u, int64_t *actions,
-                 uint8_t *picked) {
+static void finish(const Tables *t, const Config *cfg, State *st, const Plan *pl, long n_games,
+                   const int64_t *rand_move, const double *rand_u, int64_t *actions,
+                   uint8_t *picked) {
     const long n = t->n_cells;
     const long latency = cfg->latency;
     for (long g = 0; g < n_games; g++) {
@@ -366,4 +398,31 @@ void chef_finish(const Tables *t, const Config *cfg, State *st, const Plan *pl, 
         }
         actions[g] = a;
     }
+}
+
+/* One act() of n games: the view is obs (n, H, W, 26) uint8, or codes (n, H * W) int64 with
+ * the encoding table (obs NULL). Draws from rng what the numpy chef draws, in its order: where
+ * some game idles or sidesteps, a move in 0..3 per game (Generator.integers(0, 4, n)) and, for
+ * a chef that sees the whole kitchen, a coin per game (Generator.random(n)), into the caller's
+ * move and u buffers; then, for each game whose player picked something up, in game order, a
+ * new row of counter preferences (spots, (n, n_cells)). Returns 0, or -1 out of memory. */
+long chef_step(const Tables *t, const Config *cfg, State *st, Plan *pl, long n_games,
+               const uint8_t *obs, const int64_t *codes, const uint8_t *table, BitGen *rng,
+               int64_t *move, double *u, int64_t *actions, uint8_t *picked) {
+    long needs = plan(t, cfg, st, pl, n_games, obs, codes, table);
+    if (needs < 0) return -1;
+    const int draw_u = cfg->horizon < 0;
+    if (needs) {
+        for (long g = 0; g < n_games; g++) move[g] = draw_below4(rng);
+        if (draw_u)
+            for (long g = 0; g < n_games; g++) u[g] = rng->next_double(rng->state);
+    }
+    finish(t, cfg, st, pl, n_games, needs ? move : NULL, needs && draw_u ? u : NULL, actions,
+           picked);
+    const long n = t->n_cells;
+    double *spots = st->spots;
+    for (long g = 0; g < n_games; g++)
+        if (picked[g])
+            for (long c = 0; c < n; c++) spots[g * n + c] = rng->next_double(rng->state);
+    return 0;
 }

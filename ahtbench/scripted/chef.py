@@ -8,7 +8,7 @@ import numpy as np
 
 from ahtbench.overcooked.engine import ONIONS_PER_SOUP, Action
 from ahtbench.overcooked.layouts import Layout, get_layout
-from ahtbench.overcooked.observe import N_CHANNELS
+from ahtbench.overcooked.observe import N_CHANNELS, encoding_table
 from ahtbench.overcooked.paths import UNREACHABLE
 from ahtbench.scripted import native_chef
 from ahtbench.scripted.config import _SCATTERED, ChefConfig, Preference
@@ -90,17 +90,21 @@ class ScriptedChef:
         self._history = np.full((n, self.config.latency), _STAY, np.int64)
         if self._native is not None:
             self._native.bind(
-                {name: getattr(self, f"_{name}") for name in native_chef.STATE_FIELDS}
+                {name: getattr(self, f"_{name}") for name in native_chef.STATE_FIELDS},
+                self._rng,
             )
+
+    @property
+    def reads_codes(self) -> bool:
+        """`act_codes` decides as `act` does (unless a subclass changed `act`)."""
+        return type(self).act is ScriptedChef.act
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """(B, H, W, 26) uint8 observations of this seat -> (B,) int64 actions."""
         if self._native is not None:
             return self._act_native(obs)
         seen = decode(obs, self.layout)
-        n = seen.pos.shape[0]
-        if self._last_pos.shape[0] != n:
-            self.reset(n, int(self._rng.integers(1 << 31)))
+        self._fit(seen.pos.shape[0])
         latency = self.config.latency
         scene = self._dead_reckon(seen) if latency else seen
         target, has_task = self._choose_targets(scene)
@@ -116,22 +120,31 @@ class ScriptedChef:
             self._history = np.concatenate([self._history[:, 1:], action[:, None]], axis=1)
         return action
 
+    def act_codes(self, codes: np.ndarray) -> np.ndarray:
+        """`act` from cell codes, (B, H * W) int64 with ``observe``'s meaning (the observation
+        is ``encoding_table()[codes]``): the same decisions, without making the observation."""
+        codes = np.ascontiguousarray(codes, np.int64)
+        if codes.ndim != 2 or codes.shape[1] != self.layout.n_cells:
+            raise ValueError(f"codes of shape {codes.shape}; expected (B, {self.layout.n_cells})")
+        if self._native is None:
+            shape = (len(codes), self.layout.height, self.layout.width, N_CHANNELS)
+            return self.act(encoding_table()[codes].reshape(shape))
+        self._fit(len(codes))
+        return self._native.step(codes=codes)
+
+    def _fit(self, n: int) -> None:
+        """A batch of another size starts new episodes."""
+        if self._last_pos.shape[0] != n:
+            self.reset(n, int(self._rng.integers(1 << 31)))
+
     def _act_native(self, obs: np.ndarray) -> np.ndarray:
         """`act` by chef.c, drawing the random numbers the numpy code draws, in its order."""
         obs = np.ascontiguousarray(obs, np.uint8)
         shape = (self.layout.height, self.layout.width, N_CHANNELS)
         if obs.ndim != 4 or obs.shape[1:] != shape:
             raise ValueError(f"observations of shape {obs.shape}; expected (B, *{shape})")
-        n = obs.shape[0]
-        if self._last_pos.shape[0] != n:
-            self.reset(n, int(self._rng.integers(1 << 31)))
-        needs_random = self._native.plan_step(obs)
-        action, picked = self._native.finish_step(
-            self._rng if needs_random else None, self.config.horizon is None
-        )
-        if picked.any():
-            self._spots[picked] = self._rng.random((int(picked.sum()), self.layout.n_cells))
-        return action
+        self._fit(obs.shape[0])
+        return self._native.step(obs=obs)
 
     def _dead_reckon(self, scene: Scene) -> Scene:
         """Where a chef that sees `latency` steps late is now: its observed cell and facing

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ahtbench import native
+from ahtbench.overcooked.observe import encoding_table
 
 C_SOURCE = Path(__file__).with_name("chef.c")
 
@@ -104,10 +105,8 @@ def library() -> ctypes.CDLL | None:
     """chef.c's library, or None where it cannot be built."""
     lib = native.load(C_SOURCE)
     if lib is not None and not getattr(lib, "_chef_typed", False):
-        lib.chef_plan.restype = c_long
-        lib.chef_plan.argtypes = [c_void_p] * 4 + [c_long, c_void_p]
-        lib.chef_finish.restype = None
-        lib.chef_finish.argtypes = [c_void_p] * 4 + [c_long] + [c_void_p] * 4
+        lib.chef_step.restype = c_long
+        lib.chef_step.argtypes = [c_void_p] * 4 + [c_long] + [c_void_p] * 8
         lib._chef_typed = True
     return lib
 
@@ -148,45 +147,34 @@ class NativeStep:
         # of a small batch
         self._args = tuple(map(ctypes.byref, (self.tables, self.config, self.state, self.plan)))
 
-    def bind(self, chef_state: dict[str, np.ndarray]) -> None:
-        """Point the C state at the chef's arrays (updated in place from then on) and make
-        the per-step buffers for their batch size."""
+    def bind(self, chef_state: dict[str, np.ndarray], rng: np.random.Generator) -> None:
+        """Point the C state at the chef's arrays (updated in place from then on) and at the
+        bit generator of `rng`, which the step draws from, and make the per-step buffers for
+        their batch size."""
         for name in STATE_FIELDS:
             setattr(self.state, name, _address(chef_state[name]))
         self._state_arrays = chef_state
+        self._rng = rng  # the C side holds its bit generator's address
         n = len(chef_state["last_pos"])
         self._ints = {name: np.empty(n, np.int64) for name in _PLAN_INTS}
         self._flags = {name: np.empty(n, np.uint8) for name in _PLAN_FLAGS}
         for name, x in (self._ints | self._flags).items():
             setattr(self.plan, name, _address(x))
         self.n_games = n
-        # The per-step inputs and outputs of chef_finish, with their C arguments made once.
+        # The step's buffers (random moves and coins, actions, picked), their addresses made once.
         self._move, self._u = np.empty(n, np.int64), np.empty(n, np.float64)
         self._actions, self._picked = np.empty(n, np.int64), np.empty(n, np.uint8)
-        self._finish_args = [_address(x) for x in (self._move, self._u, self._actions)]
-        self._finish_args.append(_address(self._picked))
+        self._buffers = [_address(x) for x in (self._move, self._u, self._actions, self._picked)]
+        self._bitgen = rng.bit_generator.ctypes.bit_generator.value
+        self._table = _address(np.ascontiguousarray(encoding_table()))
 
-    def plan_step(self, obs: np.ndarray) -> int:
-        """Plan one step from (B, H, W, 26) uint8 C-contiguous observations; returns how many
-        games need the random moves."""
-        needs = self.lib.chef_plan(*self._args, self.n_games, native.pointer(obs))
-        if needs < 0:
+    def step(self, obs: np.ndarray | None = None, codes: np.ndarray | None = None) -> np.ndarray:
+        """One step from (B, H, W, 26) uint8 C-contiguous observations, or from (B, H * W)
+        int64 C-contiguous cell codes; returns the (B,) int64 actions (a new array)."""
+        if codes is not None:
+            view = (None, native.pointer(codes), self._table)
+        else:
+            view = (native.pointer(obs), None, None)
+        if self.lib.chef_step(*self._args, self.n_games, *view, self._bitgen, *self._buffers):
             raise MemoryError("chef.c could not allocate its scratch space")
-        return needs
-
-    def finish_step(
-        self, rng: np.random.Generator | None, draw_u: bool
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Finish the step, drawing the random moves from `rng` (None: no game needs them) and,
-        with `draw_u`, the idle chefs' coin flips, as the numpy chef does; returns the (B,)
-        int64 actions (a new array) and the (B,) bool games whose player picked something up
-        (valid until the next step)."""
-        move = u = None
-        if rng is not None:
-            np.copyto(self._move, rng.integers(0, 4, size=self.n_games))  # 0..3: the moves
-            move = self._finish_args[0]
-            if draw_u:
-                rng.random(self.n_games, out=self._u)
-                u = self._finish_args[1]
-        self.lib.chef_finish(*self._args, self.n_games, move, u, *self._finish_args[2:])
-        return self._actions.copy(), self._picked.view(bool)
+        return self._actions.copy()
