@@ -86,10 +86,10 @@ def test_checkpoint_players_choose_torchs_actions_from_torchs_logits(layout):
     _episode(layout, [_checked_policy(path) for path in _checkpoints(layout)])
 
 
-def _checked_bc(path: Path):
-    fast = bc_play.BCAgent(path)
+def _checked_bc(path: Path, **play):
+    fast = bc_play.BCAgent(path, **play)
     assert fast._forward.in_c, f"{path}: the C kernel disagreed with torch on its probe"
-    reference = bc_play.BCAgent(path)
+    reference = bc_play.BCAgent(path, **play)
     net, kind = reference.net, reference.feature_kind
 
     def torch_probabilities(obs):  # BCAgent.probabilities before the C paths
@@ -97,19 +97,26 @@ def _checked_bc(path: Path):
             x = torch.from_numpy(bc_play.FEATURES_NUMPY[kind](obs, reference.layout))
             return torch.softmax(net(x).double(), dim=1).numpy()
 
-    reference.probabilities = torch_probabilities
+    def numpy_act(obs):  # BCAgent.act before the C paths: the choice in numpy
+        u = reference._rng.random(len(obs)) if reference.stochastic else None
+        return reference._choose(obs, torch_probabilities(obs), u)
+
+    reference.act = numpy_act
     outputs = lambda obs: (fast.probabilities(obs), torch_probabilities(obs))  # noqa: E731
     return _lockstep(fast, reference, outputs, path, seed=5)
 
 
 @pytest.mark.parametrize("layout", LAYOUTS)
 def test_bc_partners_choose_torchs_actions_from_torchs_probabilities(layout):
-    if mlp_kernel.status() != "c":
+    """Sampled as registered, and the most likely action with and without the anti-stuck rule
+    (bc.c's `bc_choose` against the numpy choice)."""
+    if mlp_kernel.status() != "c" or bc_play.native.load(bc_play._C_SOURCE) is None:
         pytest.skip(mlp_kernel.status())
     families = ("human-proxy", "bc-train")
-    _episode(
-        layout, [_checked_bc(REPO / "partners" / "bc" / f / f"{layout}-v1.pt") for f in families]
-    )
+    paths = [REPO / "partners" / "bc" / f / f"{layout}-v1.pt" for f in families]
+    players = [_checked_bc(path) for path in paths]
+    players += [_checked_bc(paths[0], stochastic=False, stuck_steps=k) for k in (0, 2)]
+    _episode(layout, players)
 
 
 @pytest.mark.parametrize("layout", LAYOUTS)
@@ -172,3 +179,46 @@ def test_sampling_in_c_draws_numpys_actions():
         assert np.array_equal(c, mlp_kernel.sample_softmax_numpy(logits, u))
     assert np.array_equal(mlp_kernel._sample_c(logits, u), c)
     assert c.dtype == np.int64 and set(np.unique(c)) <= set(range(6))
+
+
+@pytest.mark.parametrize("stochastic", [True, False])
+def test_bc_choice_in_c_equals_numpys_for_stuck_and_free_games(stochastic):
+    """bc.c's `bc_choose` against `BCAgent._choose` on made-up probabilities: most games stuck
+    (their last places all this one), some with all their mass on one action; the draws lie
+    on the running sums numpy computes or the next float above, so that a sum one bit off
+    changes an action."""
+    if bc_play.native.load(bc_play._C_SOURCE) is None:
+        pytest.skip("no C compiler")
+    path = REPO / "partners" / "bc" / "human-proxy" / "cramped_room-v1.pt"
+    fast, slow = (bc_play.BCAgent(path, stochastic=stochastic) for _ in range(2))
+    kitchen, n, rng = get_layout("cramped_room"), 512, np.random.default_rng(4)
+    state = engine.reset(kitchen, n, 2)
+    fast.reset(n, 9)
+    slow.reset(n, 9)
+    for _ in range(60):
+        obs = observe(state)[0]
+        probs = rng.random((n, 6)) ** 4 * (rng.random((n, 6)) < 0.7)
+        probs[::7] = np.eye(6)[rng.integers(0, 6, len(probs[::7]))]
+        stuck = rng.random(n) < 0.6
+        where = bc_play._place(obs)
+        for agent in (fast, slow):
+            agent._where[stuck] = where[stuck, None]
+        cdf = slow._unstuck(probs, where).cumsum(1)
+        u = cdf[np.arange(n), rng.integers(0, 6, n)]
+        u = np.where(rng.random(n) < 0.5, u, np.nextafter(u, np.inf))
+        fast.probabilities = lambda _obs, p=probs: p
+        fast._rng = _Draws(u if stochastic else None)
+        got, want = fast.act(obs), slow._choose(obs, probs, u if stochastic else None)
+        assert np.array_equal(got, want)
+        assert np.array_equal(fast._where, slow._where) and np.array_equal(fast._acted, slow._acted)
+        state, *_ = engine.step(state, rng.integers(0, 6, (n, 2)))
+
+
+class _Draws:
+    """A generator whose `random(n)` gives chosen draws."""
+
+    def __init__(self, u):
+        self.u = u
+
+    def random(self, n):
+        return self.u

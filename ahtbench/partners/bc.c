@@ -93,3 +93,66 @@ int hand_features(int n, int cells, const uint8_t *obs, const float *steps, cons
     }
     return 0;
 }
+
+/* What BCAgent.act (bc.py) does after the net, numpy's operations in numpy's order (float64):
+ * where each game's player stands and faces (cell * 4 + facing, the first maximum of channel
+ * POS over the cells and of its cell's four facing channels); Carroll's anti-stuck rule where
+ * stuck_steps > 0 (a game whose last k places all equal this one plays its net's
+ * probabilities without the k actions taken there, renormalised, or uniformly over the other
+ * actions where nothing is left); then, with draws u (n,), the number of running sums below
+ * the draw (at most A - 1), else the most likely action (the first maximum, a NaN first).
+ * obs (n, cells, 26) uint8, probs (n, A) float64 (not written); where_hist and acted_hist
+ * (n, k) int64 are shifted by one step in place, the new place and action appended. */
+void bc_choose(int n, int A, int cells, const uint8_t *obs, const double *probs,
+               int stuck_steps, int k, int64_t *where_hist, int64_t *acted_hist,
+               const double *u, int64_t *action) {
+    double p[64];
+    for (int s = 0; s < n; s++) {
+        const uint8_t *o = obs + (long)s * cells * N_CHANNELS;
+        const double *q = probs + (long)s * A;
+        int64_t *wh = where_hist + (long)s * k, *ah = acted_hist + (long)s * k;
+        int cell = argmax_channel(o, cells, POS), facing = 0;
+        for (int d = 1; d < 4; d++)
+            if (o[cell * N_CHANNELS + FACING + d] > o[cell * N_CHANNELS + FACING + facing]) facing = d;
+        int64_t where = (int64_t)cell * 4 + facing;
+        int stuck = stuck_steps > 0;
+        for (int i = 0; stuck && i < k; i++) stuck = wh[i] == where;
+        for (int a = 0; a < A; a++) p[a] = q[a];
+        if (stuck) {
+            unsigned char blocked[64] = {0};
+            for (int i = 0; i < k; i++) blocked[ah[i] < 0 ? ah[i] + A : ah[i]] = 1;
+            double total = 0.0, free = 0.0;
+            for (int a = 0; a < A; a++) {
+                p[a] = blocked[a] ? 0.0 : q[a];
+                total += p[a];
+                free += !blocked[a];
+            }
+            for (int a = 0; a < A; a++)
+                p[a] = total > 0 ? p[a] / total : (double)!blocked[a] / free;
+        }
+        int64_t chosen = 0;
+        if (u) {
+            double sum = 0.0;
+            for (int a = 0; a < A; a++) {
+                sum = a == 0 ? p[0] : sum + p[a];
+                chosen += sum < u[s];
+            }
+            if (chosen > A - 1) chosen = A - 1;
+        } else {
+            for (int a = 0; a < A; a++) {
+                if (p[a] != p[a]) {
+                    chosen = a;
+                    break;
+                }
+                if (p[a] > p[chosen]) chosen = a;
+            }
+        }
+        for (int i = 0; i + 1 < k; i++) {
+            wh[i] = wh[i + 1];
+            ah[i] = ah[i + 1];
+        }
+        wh[k - 1] = where;
+        ah[k - 1] = chosen;
+        action[s] = chosen;
+    }
+}

@@ -82,6 +82,7 @@ def _layout_tables(layout: Layout):
 
 _C_SOURCE = Path(__file__).with_name("bc.c")
 _C_MAX_CELLS = 4096  # bc.c's MAX_CELLS
+_C_MAX_ACTIONS = 64  # bc.c's bc_choose
 
 
 @functools.cache
@@ -313,33 +314,68 @@ class BCAgent:
         n = obs.shape[0]
         if self._where.shape[0] != n:
             self.reset(n, int(self._rng.integers(2**31)))
-        flat = obs.reshape(n, -1, N_CHANNELS)
-        cell = flat[:, :, 0].argmax(1)
-        facing = flat[np.arange(n), cell, 2:6].argmax(1)
-        where = cell * 4 + facing
+        u = self._rng.random(n) if self.stochastic else None
+        lib = native.load(_C_SOURCE)
+        if lib is None or probs.shape[1] > _C_MAX_ACTIONS:
+            return self._choose(obs, probs, u)
+        action = np.empty(n, np.int64)
+        obs = np.ascontiguousarray(obs, np.uint8)
+        probs = np.ascontiguousarray(probs, np.float64)
+        lib.bc_choose(
+            ctypes.c_int(n),
+            ctypes.c_int(probs.shape[1]),
+            ctypes.c_int(self.layout.n_cells),
+            native.pointer(obs),
+            native.pointer(probs),
+            ctypes.c_int(self.stuck_steps),
+            ctypes.c_int(self._where.shape[1]),
+            native.pointer(self._where),
+            native.pointer(self._acted),
+            None if u is None else native.pointer(u),
+            native.pointer(action),
+        )
+        return action
+
+    def _choose(self, obs: np.ndarray, probs: np.ndarray, u: np.ndarray | None) -> np.ndarray:
+        """The action from the net's probabilities (numpy; bc.c's `bc_choose` is the same):
+        Carroll's anti-stuck rule, then a sample with draws `u`, or the most likely action."""
+        where = _place(obs)
         if self.stuck_steps:
-            stuck = (self._where == where[:, None]).all(1)
-            if stuck.any():
-                blocked = np.zeros_like(probs, bool)
-                rows = np.repeat(np.flatnonzero(stuck), self._acted.shape[1])
-                blocked[rows, self._acted[stuck].reshape(-1)] = True
-                p = np.where(blocked, 0.0, probs)
-                total = p.sum(1, keepdims=True)
-                # If the net puts no mass elsewhere, choose uniformly among the other actions.
-                p = np.where(
-                    total > 0,
-                    p / np.where(total > 0, total, 1),
-                    ~blocked / (~blocked).sum(1, keepdims=True),
-                )
-                probs = np.where(stuck[:, None], p, probs)
-        if self.stochastic:
-            u = self._rng.random(n)[:, None]
-            action = (probs.cumsum(1) < u).sum(1).clip(0, N_ACTIONS - 1)
+            probs = self._unstuck(probs, where)
+        if u is not None:
+            action = (probs.cumsum(1) < u[:, None]).sum(1).clip(0, N_ACTIONS - 1)
         else:
             action = probs.argmax(1)
         self._where = np.concatenate([self._where[:, 1:], where[:, None]], axis=1)
         self._acted = np.concatenate([self._acted[:, 1:], action[:, None]], axis=1)
         return action.astype(np.int64)
+
+    def _unstuck(self, probs: np.ndarray, where: np.ndarray) -> np.ndarray:
+        """Carroll's anti-stuck rule: a game whose last places all equal this one plays its
+        probabilities without the actions taken there, renormalised."""
+        stuck = (self._where == where[:, None]).all(1)
+        if not stuck.any():
+            return probs
+        blocked = np.zeros_like(probs, bool)
+        rows = np.repeat(np.flatnonzero(stuck), self._acted.shape[1])
+        blocked[rows, self._acted[stuck].reshape(-1)] = True
+        p = np.where(blocked, 0.0, probs)
+        total = p.sum(1, keepdims=True)
+        # If the net puts no mass elsewhere, choose uniformly among the other actions.
+        p = np.where(
+            total > 0,
+            p / np.where(total > 0, total, 1),
+            ~blocked / (~blocked).sum(1, keepdims=True),
+        )
+        return np.where(stuck[:, None], p, probs)
+
+
+def _place(obs: np.ndarray) -> np.ndarray:
+    """(B,) where each game's acting player is: cell * 4 + facing."""
+    n = obs.shape[0]
+    flat = obs.reshape(n, -1, N_CHANNELS)
+    cell = flat[:, :, 0].argmax(1)
+    return cell * 4 + flat[np.arange(n), cell, 2:6].argmax(1)
 
 
 def bc_partner(layout: str, checkpoint: str) -> BCAgent:
