@@ -33,7 +33,17 @@ def _seeds(seed: int) -> tuple[int, int]:
     return int(own), int(inner)
 
 
-class Slowed:
+class _Wrapper:
+    """A bias around `self.agent`: it reads cell codes (`act_codes`) where the agent does."""
+
+    agent: Agent
+
+    @property
+    def reads_codes(self) -> bool:
+        return reads_codes(self.agent)
+
+
+class Slowed(_Wrapper):
     """Acts with probability p in each game and step, else stays (the wrapped agent still sees
     every observation, so its own bookkeeping stays in step with the game)."""
 
@@ -48,10 +58,6 @@ class Slowed:
         self._rng = np.random.default_rng(own)
         self.agent.reset(n_games, inner)
 
-    @property
-    def reads_codes(self) -> bool:
-        return reads_codes(self.agent)
-
     def act(self, obs: np.ndarray) -> np.ndarray:
         return self._slow(self.agent.act(obs))
 
@@ -64,7 +70,7 @@ class Slowed:
         return np.where(moves, action, _STAY)
 
 
-class Delayed:
+class Delayed(_Wrapper):
     """Acts on the observation from k steps earlier (reaction latency); stays for the first k
     steps of an episode, before anything has been perceived."""
 
@@ -78,10 +84,6 @@ class Delayed:
     def reset(self, n_games: int, seed: int) -> None:
         self.agent.reset(n_games, seed)
         self._buffer, self._t = None, 0
-
-    @property
-    def reads_codes(self) -> bool:
-        return reads_codes(self.agent)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         return self._delay(obs, self.agent.act)
@@ -106,7 +108,7 @@ class Delayed:
         return action
 
 
-class Noisy:
+class Noisy(_Wrapper):
     """With probability epsilon in each game and step, a uniformly random action instead."""
 
     def __init__(self, agent: Agent, epsilon: float) -> None:
@@ -119,10 +121,6 @@ class Noisy:
         own, inner = _seeds(seed)
         self._rng = np.random.default_rng(own)
         self.agent.reset(n_games, inner)
-
-    @property
-    def reads_codes(self) -> bool:
-        return reads_codes(self.agent)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         return self._noise(self.agent.act(obs))
